@@ -1,0 +1,149 @@
+"""Planner configuration: every parameter of SPEC §2-§6 as a frozen, hashable dataclass.
+
+`PlannerConfig()` is the `default` preset (safety weight lambda = 5e5, which reproduces the
+paper's behaviour); `PlannerConfig.paper()` holds every value as printed in the paper
+(lambda = 5, with which the safety term is negligible, SPEC §9.1). Being frozen and hashable,
+a config is a static argument of the jitted solver: two configs that compare equal share one
+compiled program.
+
+`SolverOptions` holds the numerical options of the SQP and its QP (tolerances, iteration
+caps); it is separate from the problem so that the same problem can be solved to full
+convergence or in real-time mode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+
+def _check_positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+
+
+def _check_nonnegative(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite non-negative number, got {value!r}")
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Problem parameters of SPEC §2-§6 (units: m, s, rad). Keyword per parameter."""
+
+    # horizon and model (§2, §4)
+    horizon: int = 50                 # N, number of shooting intervals
+    dt: float = 0.1                   # Ts, s
+    v_goal: float = 15.0              # v_g, cruise speed, m/s
+    # tracking and input weights (§4)
+    q_py: float = 1e3
+    q_v: float = 1e5
+    r_a: float = 2e4
+    r_omega_dot: float = 1e6
+    qt_py: float = 1e9
+    qt_theta: float = 1e9
+    qt_omega: float = 1e6
+    # spatiotemporal safety term (§4)
+    ell_a: float = 3.0                # ellipse semi-axis along x, m
+    ell_b: float = 2.0                # ellipse semi-axis along y, m
+    safety_c: float = 8.0
+    safety_eta: float = 1.0
+    safety_eps: float = 1e-5
+    safety_lambda: float = 5e5        # paper prints 5 (§9.1)
+    safety_gamma: float = 50.0        # discount, in steps (§9.3)
+    n_perceived: int = 3              # M
+    # bounds (§2)
+    v_min: float = 0.0
+    v_max: float = 24.0
+    theta_max: float = 0.227
+    omega_max: float = 5.0
+    py_min: float = -10.5
+    py_max: float = -1.5
+    a_min: float = -1.5
+    a_max: float = 3.0
+    omega_dot_max: float = 2.0
+    # candidates and decision (§6)
+    lanes: tuple[float, ...] = (-10.0, -6.0, -2.0)
+    eval_weights: tuple[float, float, float, float] = (2500.0, 150.0, 100.0, 100.0)
+    n_c: int = 10
+    eval_gamma: float = 40.0
+
+    @classmethod
+    def paper(cls, **overrides) -> "PlannerConfig":
+        """Every value as printed in the paper (lambda = 5); `overrides` as in the constructor."""
+        return cls(**{"safety_lambda": 5.0, **overrides})
+
+    def __post_init__(self) -> None:
+        for name in ("horizon", "n_perceived", "n_c"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise ValueError(f"{name} must be an int, got {value!r}")
+        if self.horizon < 2:
+            raise ValueError(f"horizon must be at least 2 steps, got {self.horizon}")
+        if self.n_perceived < 0:
+            raise ValueError(f"n_perceived must be >= 0, got {self.n_perceived}")
+        if not 0 <= self.n_c <= self.horizon:
+            raise ValueError(f"n_c must lie in [0, horizon], got {self.n_c}")
+        for name in ("dt", "ell_a", "ell_b", "safety_eta", "safety_eps", "safety_gamma",
+                     "eval_gamma", "theta_max", "omega_max", "omega_dot_max"):
+            _check_positive(name, getattr(self, name))
+        for name in ("q_py", "q_v", "qt_py", "qt_theta", "qt_omega", "safety_lambda",
+                     "safety_c", "v_goal"):
+            _check_nonnegative(name, getattr(self, name))
+        for name in ("r_a", "r_omega_dot"):   # the QP needs a positive definite input Hessian
+            _check_positive(name, getattr(self, name))
+        for lo, hi in (("v_min", "v_max"), ("py_min", "py_max"), ("a_min", "a_max")):
+            a, b = getattr(self, lo), getattr(self, hi)
+            if not (math.isfinite(a) and math.isfinite(b) and a < b):
+                raise ValueError(f"need finite {lo} < {hi}, got {lo}={a!r}, {hi}={b!r}")
+        if self.a_min > 0 or self.a_max < 0:
+            raise ValueError("the input bounds must contain a = 0 (a_min <= 0 <= a_max)")
+        lanes = tuple(float(y) for y in self.lanes)
+        if not lanes or not all(math.isfinite(y) for y in lanes):
+            raise ValueError(f"lanes must be a non-empty tuple of finite lane centres, got {self.lanes!r}")
+        object.__setattr__(self, "lanes", lanes)
+        weights = tuple(float(w) for w in self.eval_weights)
+        if len(weights) != 4 or not all(math.isfinite(w) and w >= 0 for w in weights):
+            raise ValueError(f"eval_weights must be 4 non-negative numbers, got {self.eval_weights!r}")
+        object.__setattr__(self, "eval_weights", weights)
+
+    def replace(self, **changes) -> "PlannerConfig":
+        """A copy with some parameters changed (validated again)."""
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Numerical options of the Gauss-Newton SQP (SPEC §5).
+
+    max_iter       SQP iteration cap.
+    tol_stat       stationarity tolerance: ||grad_z L||_inf / (1 + ||grad J||_inf).
+    tol_feas       feasibility tolerance on dynamics defects and bound violations.
+    qp_max_iter    interior-point iteration cap of each QP.
+    qp_tol         QP tolerance on its scaled KKT residuals and complementarity.
+    ls_steps       number of backtracking step sizes tried (1, 1/2, ... 1/2^(ls_steps-1)).
+    bound_penalty  L1 penalty on state-bound violations (exact penalty: with it the plan
+                   stays finite and meaningful when the EV starts outside its bounds).
+    """
+
+    max_iter: int = 200
+    tol_stat: float = 1e-9
+    tol_feas: float = 1e-9
+    qp_max_iter: int = 40
+    qp_tol: float = 1e-9
+    ls_steps: int = 12
+    bound_penalty: float = 1e9
+
+    @classmethod
+    def real_time(cls, iterations: int = 1, **overrides) -> "SolverOptions":
+        """Real-time iteration: a fixed small number of SQP iterations per call (as ACADO's RTI)."""
+        return cls(**{"max_iter": iterations, **overrides})
+
+    def __post_init__(self) -> None:
+        for name in ("max_iter", "qp_max_iter", "ls_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty"):
+            _check_positive(name, getattr(self, name))

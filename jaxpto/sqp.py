@@ -1,0 +1,152 @@
+"""Gauss-Newton SQP for one candidate's multiple-shooting OCP (SPEC §5).
+
+One iteration: linearise the RK4 dynamics, build the generalised Gauss-Newton model of J,
+solve the box-constrained QP in (dX, dU) (`qp.solve`), and take the longest step of
+1, 1/2, 1/4, ... that satisfies the Armijo condition on the exact-penalty merit
+    phi(X, U) = J + mu * sum |defects| + rho * sum(state-bound violations),
+all trial steps evaluated at once (no sequential backtracking). mu grows to stay above the
+dynamics multipliers. State bounds are soft with the exact penalty rho
+(`SolverOptions.bound_penalty`) so that every QP is feasible, also when x0 lies outside the
+bounds; input bounds are hard and always met.
+
+`solve` is a pure function of arrays (vmap it over candidates or initial guesses); its
+config and options are static. Status codes: CONVERGED, MAX_ITER, FAILED (a non-finite
+value appeared: the last finite iterate is returned), INFEASIBLE (stationary, but the
+state bounds cannot be met from x0).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import qp as box_qp
+from .config import PlannerConfig, SolverOptions
+from .costs import OCPParams, objective, quadratic_model
+from .model import NU, NX, input_bounds, rk4_step, state_bounds
+
+CONVERGED, MAX_ITER, FAILED, INFEASIBLE = 0, 1, 2, 3
+STATUS_NAMES = ("converged", "max_iter", "failed", "infeasible")
+
+
+class SQPResult(NamedTuple):
+    """x (N+1, 5), u (N, 2): the solution; cost: J; status: int code; iterations: SQP
+    iterations; qp_iterations: interior-point iterations, all QPs together; stationarity:
+    scaled Lagrangian gradient of the last QP's linearisation point; feasibility: max
+    defect or state-bound violation of (x, u)."""
+
+    x: jax.Array
+    u: jax.Array
+    cost: jax.Array
+    status: jax.Array
+    iterations: jax.Array
+    qp_iterations: jax.Array
+    stationarity: jax.Array
+    feasibility: jax.Array
+
+
+class _Iterate(NamedTuple):
+    x: jax.Array
+    u: jax.Array
+    mu: jax.Array
+    iteration: jax.Array
+    qp_iterations: jax.Array
+    status: jax.Array
+    stationarity: jax.Array
+    feasibility: jax.Array
+    done: jax.Array
+
+
+def _defects(xs, us, cfg: PlannerConfig):
+    """F(x_k, u_k) - x_{k+1}, (N, 5)."""
+    return jax.vmap(rk4_step, in_axes=(0, 0, None))(xs[:-1], us, cfg.dt) - xs[1:]
+
+
+def _bound_violation(xs, lower, upper):
+    """Violation of the state bounds on x_1..x_N, per component (N, 5)."""
+    return jnp.maximum(lower - xs[1:], 0.0) + jnp.maximum(xs[1:] - upper, 0.0)
+
+
+def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOptions) -> SQPResult:
+    """Solve one OCP from the initial guess (x_init (N+1, 5), u_init (N, 2)); x_init[0] is
+    replaced by params.x0 and u_init is clipped to the input bounds."""
+    x_lo, x_hi = (jnp.asarray(b) for b in state_bounds(cfg))
+    u_lo, u_hi = (jnp.asarray(b) for b in input_bounds(cfg))
+    rho = opts.bound_penalty
+    steps = jnp.asarray(0.5 ** np.arange(opts.ls_steps))
+    jac = jax.vmap(jax.jacfwd(rk4_step, argnums=(0, 1)), in_axes=(0, 0, None))
+
+    def merit_terms(xs, us):
+        return (objective(xs, us, params, cfg), jnp.sum(jnp.abs(_defects(xs, us, cfg))),
+                jnp.sum(_bound_violation(xs, x_lo, x_hi)))
+
+    def feasibility(xs, us):
+        return jnp.maximum(jnp.max(jnp.abs(_defects(xs, us, cfg))),
+                           jnp.max(_bound_violation(xs, x_lo, x_hi)))
+
+    def iterate(it: _Iterate) -> _Iterate:
+        xs, us = it.x, it.u
+        model = quadratic_model(xs, us, params, cfg)
+        A, B = jac(xs[:-1], us, cfg.dt)
+        N = us.shape[0]
+        sub = box_qp.BoxQP(
+            Q=model.Hx, q=model.gx, R=model.Hu, r=model.gu, S=jnp.zeros((N, NU, NX)),
+            A=A, B=B, b=_defects(xs, us, cfg), x_init=params.x0 - xs[0],
+            x_lower=x_lo - xs, x_upper=x_hi - xs, x_penalty=jnp.full(xs.shape, rho),
+            u_lower=u_lo - us, u_upper=u_hi - us, u_penalty=jnp.full(us.shape, jnp.inf))
+        step = box_qp.solve(sub, opts.qp_max_iter, opts.qp_tol)
+        dx, du = step.x, step.u
+
+        # stationarity: at the QP solution grad_z L(current; QP multipliers) = -H dz
+        H_dz = jnp.concatenate([jnp.einsum("kij,kj->ki", model.Hx, dx).ravel(),
+                                jnp.einsum("kij,kj->ki", model.Hu, du).ravel()])
+        grad_scale = 1.0 + jnp.maximum(jnp.max(jnp.abs(model.gx)), jnp.max(jnp.abs(model.gu)))
+        stationarity = jnp.max(jnp.abs(H_dz)) / grad_scale
+
+        # exact-penalty merit line search, all trial steps at once
+        mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(step.costate)))
+        J0, c0, v0 = merit_terms(xs, us)
+        slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * c0
+                 + rho * (jnp.sum(_bound_violation(xs + dx, x_lo, x_hi)) - v0))
+        Jt, ct, vt = jax.vmap(lambda t: merit_terms(xs + t * dx, us + t * du))(steps)
+        merit0, merit_t = J0 + mu * c0 + rho * v0, Jt + mu * ct + rho * vt
+        armijo = merit_t <= merit0 + 1e-4 * steps * jnp.minimum(slope, 0.0)
+        alpha = steps[jnp.argmax(armijo)]    # longest accepted step; the shortest if none
+        alpha = jnp.where(jnp.any(armijo), alpha, steps[-1])
+        x_new, u_new = xs + alpha * dx, jnp.clip(us + alpha * du, u_lo, u_hi)
+
+        feas = feasibility(x_new, u_new)
+        finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
+                  & jnp.isfinite(stationarity) & jnp.isfinite(merit_t[0]))
+        stationary = step.converged & (stationarity <= opts.tol_stat)
+        defects_ok = jnp.max(jnp.abs(_defects(x_new, u_new, cfg))) <= opts.tol_feas
+        iteration = it.iteration + 1
+        status = jnp.select(
+            [~finite, stationary & (feas <= opts.tol_feas), stationary & defects_ok,
+             iteration >= opts.max_iter],
+            [FAILED, CONVERGED, INFEASIBLE, MAX_ITER], default=MAX_ITER)
+        new = _Iterate(x_new, u_new, mu, iteration, it.qp_iterations + step.iterations, status,
+                       stationarity, feas, (status != MAX_ITER) | (iteration >= opts.max_iter))
+        # a non-finite step is not taken: keep the last finite iterate
+        return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
+                            it._replace(status=FAILED, iteration=iteration, done=True))
+
+    x0 = jnp.asarray(x_init).at[0].set(params.x0)
+    u0 = jnp.clip(jnp.asarray(u_init), u_lo, u_hi)
+    start = _Iterate(x0, u0, jnp.zeros(()), jnp.array(0), jnp.array(0), jnp.array(MAX_ITER),
+                     jnp.array(jnp.inf), feasibility(x0, u0), jnp.array(False))
+    final = jax.lax.while_loop(lambda it: ~it.done, iterate, start)
+    return SQPResult(final.x, final.u, objective(final.x, final.u, params, cfg), final.status,
+                     final.iteration, final.qp_iterations, final.stationarity, final.feasibility)
+
+
+def shift(xs, us, dt: float):
+    """Warm start for the next control step: drop the first stage, repeat the last input,
+    propagate the last state. xs (..., N+1, 5), us (..., N, 2) -> same shapes."""
+    u_next = jnp.concatenate([us[..., 1:, :], us[..., -1:, :]], axis=-2)
+    x_last = jnp.vectorize(lambda x, u: rk4_step(x, u, dt), signature="(n),(m)->(n)")(
+        xs[..., -1, :], us[..., -1, :])
+    return jnp.concatenate([xs[..., 1:, :], x_last[..., None, :]], axis=-2), u_next
