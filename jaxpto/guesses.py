@@ -29,7 +29,7 @@ def _rollout_speed(x0, v_target, accel_time: float, cfg: PlannerConfig):
     return jnp.concatenate([x0[None], xs]), us
 
 
-def _lateral_move(x0, y_goal, speed, duration: float, cfg: PlannerConfig):
+def lateral_move(x0, y_goal, speed, duration: float, cfg: PlannerConfig):
     """A smooth lateral move from x0's py to y_goal in `duration` seconds at constant
     `speed` (m/s, > 0), heading along the path; inputs zero. -> xs (N+1, 5), us (N, 2)."""
     t = jnp.arange(cfg.horizon + 1) * cfg.dt
@@ -57,8 +57,8 @@ def initial_guesses(x0, y_goal, v_ref, cfg: PlannerConfig):
         _rollout_speed(x0, x0[3], 1.0, cfg),
         _rollout_speed(x0, 0.0, 1e-3, cfg),
         _rollout_speed(x0, v_ref, 1.0, cfg),
-        _lateral_move(x0, y_goal, speed, 3.0, cfg),
-        _lateral_move(x0, y_goal, jnp.maximum(0.5 * v_ref, 1.0), 4.0, cfg),
-        _lateral_move(x0, y_goal, jnp.maximum(v_ref, 1.0), 2.0, cfg),
+        lateral_move(x0, y_goal, speed, 3.0, cfg),
+        lateral_move(x0, y_goal, jnp.maximum(0.5 * v_ref, 1.0), 4.0, cfg),
+        lateral_move(x0, y_goal, jnp.maximum(v_ref, 1.0), 2.0, cfg),
     ]
     return jnp.stack([g[0] for g in guesses]), jnp.stack([g[1] for g in guesses])

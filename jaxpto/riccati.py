@@ -79,7 +79,7 @@ def factorize(Q, R, S, A, B) -> Factorization:
         P = 0.5 * (P + _t(P))
         return P, (P, K, R_inv)
 
-    _, (P, K, R_inv) = jax.lax.scan(backward, Q[-1], (Q[:-1], R, S, A, B), reverse=True)
+    _, (P, K, R_inv) = jax.lax.scan(backward, Q[-1], (Q[:-1], R, S, A, B), reverse=True, unroll=10)
     return Factorization(jnp.concatenate([P, Q[-1:]]), K, R_inv)
 
 
@@ -99,14 +99,14 @@ def solve(fac: Factorization, q, r, A, B, b, x0):
         return p, (p_next, -_mv(R_inv, g_u))
 
     _, (p_next, k_ff) = jax.lax.scan(
-        backward, q[-1], (fac.P[1:], fac.K, fac.R_inv, q[:-1], r, A, B, b), reverse=True)
+        backward, q[-1], (fac.P[1:], fac.K, fac.R_inv, q[:-1], r, A, B, b), reverse=True, unroll=10)
 
     def forward(x, stage):
         K, k, A_k, B_k, b_k = stage
         u = _mv(K, x) + k
         return _mv(A_k, x) + _mv(B_k, u) + b_k, (x, u)
 
-    x_N, (x, u) = jax.lax.scan(forward, x0, (fac.K, k_ff, A, B, b))
+    x_N, (x, u) = jax.lax.scan(forward, x0, (fac.K, k_ff, A, B, b), unroll=10)
     x = jnp.concatenate([x, x_N[None]])
     costate = _mv(fac.P[1:], x[1:]) + p_next
     return x, u, costate

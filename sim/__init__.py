@@ -4,16 +4,17 @@
     geometry.py   vehicle footprints and their overlap (separating axes)
     traffic.py    IDM motion of the surrounding vehicles
     metrics.py    episode log -> Table II metrics
+    closed_loop.py  lax.scan over steps: perceive, plan, apply, move traffic, log
 """
 
 import jaxpto  # noqa: F401  (first: enables float64, as everywhere in the project)
 
+from .closed_loop import EpisodeLog, StepLog, run_episode, simulate
 from .metrics import collision_steps, episode_metrics
 from .scenario import Scenario, paper_scenario, stack_scenarios
 from .traffic import IDMParams, find_leaders, idm_acceleration, traffic_step
 
-# The public names of `sim`, in one list. The closed loop (sim/closed_loop.py) adds its own
-# here: `from .closed_loop import run_episode` above and "run_episode" below.
+# The public names of `sim`, in one list.
 __all__ = [
     # scenario
     "Scenario", "paper_scenario", "stack_scenarios",
@@ -21,5 +22,6 @@ __all__ = [
     "IDMParams", "idm_acceleration", "find_leaders", "traffic_step",
     # metrics
     "episode_metrics", "collision_steps",
-    # closed loop: "run_episode" (added with sim/closed_loop.py)
+    # closed loop
+    "run_episode", "simulate", "EpisodeLog", "StepLog",
 ]

@@ -1,0 +1,71 @@
+"""Decision module (SPEC §6): safety filter, normalised multi-objective evaluation, choice."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .config import PlannerConfig
+from .costs import barrier
+from .model import A, PY, V
+
+
+class Decision(NamedTuple):
+    """choice () index of the chosen candidate; admissible (B,) bool; score (B,) evaluation
+    s (inf where not admissible); sub_costs (B, 4) [C_g, C_l, C_c, C_m]; min_h (B,) minimum
+    barrier over the horizon; no_safe_candidate () bool."""
+
+    choice: jax.Array
+    admissible: jax.Array
+    score: jax.Array
+    sub_costs: jax.Array
+    min_h: jax.Array
+    no_safe_candidate: jax.Array
+
+
+def horizon_discount(cfg: PlannerConfig):
+    """d_i = 1 for i < n_c, exp(-(i - n_c) / eval_gamma) for i >= n_c; i = 0..N, (N+1,)."""
+    i = jnp.arange(cfg.horizon + 1, dtype=jnp.float64)
+    return jnp.where(i < cfg.n_c, 1.0, jnp.exp(-(i - cfg.n_c) / cfg.eval_gamma))
+
+
+def sub_costs(xs, us, y_goal, y_prev, cfg: PlannerConfig):
+    """[C_g, C_l, C_c, C_m] of one trajectory: xs (N+1, 5), us (N, 2) -> (4,)."""
+    d = horizon_discount(cfg)
+    c_g = jnp.sum(d[1:] * (xs[1:, V] - cfg.v_goal) ** 2)
+    c_l = jnp.sum(d[1:] * (xs[1:, PY] - y_goal) ** 2)
+    jerk = (us[1:, A] - us[:-1, A]) / cfg.dt
+    c_c = jnp.sum(d[:-2] * jerk ** 2)
+    c_m = (y_goal - y_prev) ** 2
+    return jnp.stack([c_g, c_l, c_c, c_m])
+
+
+def normalise(costs, admissible):
+    """F = (C - C_min) / (C_max - C_min) over the admissible rows, 0 where C_max = C_min.
+    costs (B, K), admissible (B,) -> (B, K)."""
+    lo = jnp.min(jnp.where(admissible[:, None], costs, jnp.inf), axis=0)
+    hi = jnp.max(jnp.where(admissible[:, None], costs, -jnp.inf), axis=0)
+    span = hi - lo
+    return jnp.where(span > 0, (costs - lo) / jnp.where(span > 0, span, 1.0), 0.0)
+
+
+def decide(xs, us, y_goals, y_prev, svs_pred, mask, cfg: PlannerConfig) -> Decision:
+    """Choose among B candidate trajectories.
+
+    xs (B, N+1, 5), us (B, N, 2), y_goals (B,), y_prev () the previous chosen goal,
+    svs_pred (N+1, M, 4) predicted perceived SVs, mask (M,).
+    Admissible: h(x_1, o_1) >= 0 against every perceived SV. If none is, the candidate with
+    the largest minimum h over the horizon is chosen and no_safe_candidate is set.
+    """
+    h = barrier(xs[:, 1:, None, :], svs_pred[None, 1:], cfg)            # (B, N, M)
+    h = jnp.where(mask, h, jnp.inf)
+    admissible = jnp.all(h[:, 0] >= 0.0, axis=-1)
+    min_h = jnp.min(h, axis=(1, 2))
+    costs = jax.vmap(sub_costs, in_axes=(0, 0, 0, None, None))(xs, us, y_goals, y_prev, cfg)
+    score = normalise(costs, admissible) @ jnp.asarray(cfg.eval_weights)
+    score = jnp.where(admissible, score, jnp.inf)
+    no_safe = ~jnp.any(admissible)
+    choice = jnp.where(no_safe, jnp.argmax(min_h), jnp.argmin(score))
+    return Decision(choice, admissible, score, costs, min_h, no_safe)

@@ -1,0 +1,98 @@
+"""`solve_ocp`: one candidate's OCP solved to convergence from a cold start (SPEC §4-§5).
+
+Without an initial guess the problem is solved from the multi-start family of
+`guesses.initial_guesses`, all starts as batch lanes of one compiled call, and the best
+converged optimum is returned (these problems have several local optima).
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import sqp
+from .config import PlannerConfig, SolverOptions
+from .costs import OCPParams
+from .guesses import initial_guesses
+from .model import NU, NX, predict_svs
+from .perception import perceive
+from .validation import as_array, as_scalar
+
+
+class OCPSolution(NamedTuple):
+    """x (N+1, 5), u (N, 2); cost: J of §4; status: "converged" | "max_iter" | "failed" |
+    "infeasible"; iterations: SQP iterations of the returned start; stationarity,
+    feasibility: final residuals; start: index of the start it came from; start_costs (G,)
+    and start_status (G,): the cost and status name of every start."""
+
+    x: np.ndarray
+    u: np.ndarray
+    cost: float
+    status: str
+    iterations: int
+    stationarity: float
+    feasibility: float
+    start: int
+    start_costs: np.ndarray
+    start_status: tuple
+
+
+def ocp_params(x0, svs, y_goal, v_ref, cfg: PlannerConfig, valid=None) -> OCPParams:
+    """Perceive the nearest SVs of svs (n, 4) from x0 and predict them over the horizon."""
+    perceived, mask, _ = perceive(x0, svs, cfg.n_perceived, valid)
+    return OCPParams(x0, predict_svs(perceived, cfg.horizon, cfg.dt), mask,
+                     jnp.asarray(y_goal, jnp.float64), jnp.asarray(v_ref, jnp.float64))
+
+
+def best_start(result: sqp.SQPResult):
+    """Index of the lowest-cost converged start; else lowest-cost non-failed; else 0."""
+    converged = jnp.where(result.status == sqp.CONVERGED, result.cost, jnp.inf)
+    usable = jnp.where(result.status != sqp.FAILED, result.cost, jnp.inf)
+    return jnp.where(jnp.isfinite(jnp.min(converged)), jnp.argmin(converged), jnp.argmin(usable))
+
+
+@partial(jax.jit, static_argnames=("cfg", "opts"))
+def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts):
+    params = ocp_params(x0, svs, y_goal, v_ref, cfg)
+    if xs is None:
+        xs, us = initial_guesses(x0, params.y_goal, params.v_ref, cfg)
+    result = jax.vmap(sqp.solve, in_axes=(None, 0, 0, None, None))(params, xs, us, cfg, opts)
+    return result, best_start(result)
+
+
+def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, init=None,
+              options: SolverOptions | None = None) -> OCPSolution:
+    """Solve one candidate's OCP to convergence.
+
+    x0 (5,) initial EV state; svs (n, 4) SVs [ox, oy, vx, vy] (the nearest
+    cfg.n_perceived are used); y_goal lateral goal (m); v_ref speed reference (m/s,
+    default cfg.v_goal); init: optional (xs (N+1, 5), us (N, 2)) initial guess, else the
+    multi-start family; options: SolverOptions (default: full convergence).
+    """
+    cfg = PlannerConfig() if cfg is None else cfg
+    options = SolverOptions() if options is None else options
+    if not isinstance(cfg, PlannerConfig):
+        raise ValueError(f"cfg must be a PlannerConfig, got {type(cfg).__name__}")
+    N = cfg.horizon
+    x0 = as_array(x0, (NX,), "x0")
+    svs = as_array(svs, (None, 4), "svs")
+    y_goal = as_scalar(y_goal, "y_goal")
+    v_ref = cfg.v_goal if v_ref is None else as_scalar(v_ref, "v_ref")
+    xs = us = None
+    if init is not None:
+        if len(init) != 2:
+            raise ValueError("init must be a pair (xs (N+1, 5), us (N, 2))")
+        xs = as_array(init[0], (N + 1, NX), "init[0] (xs)")[None]
+        us = as_array(init[1], (N, NU), "init[1] (us)")[None]
+    result, best = _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, options)
+    result, b = jax.device_get((result, best))
+    return OCPSolution(
+        x=result.x[b], u=result.u[b], cost=float(result.cost[b]),
+        status=sqp.STATUS_NAMES[int(result.status[b])], iterations=int(result.iterations[b]),
+        stationarity=float(result.stationarity[b]), feasibility=float(result.feasibility[b]),
+        start=int(b), start_costs=np.asarray(result.cost),
+        start_status=tuple(sqp.STATUS_NAMES[int(s)] for s in result.status))
