@@ -128,7 +128,7 @@ class SolverOptions:
     """
 
     max_iter: int = 200
-    tol_stat: float = 1e-9
+    tol_stat: float = 1e-6
     tol_feas: float = 1e-9
     qp_max_iter: int = 40
     qp_tol: float = 1e-9
