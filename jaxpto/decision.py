@@ -62,7 +62,7 @@ def decide(xs, us, y_goals, y_prev, svs_pred, mask, cfg: PlannerConfig) -> Decis
     h = barrier(xs[:, 1:, None, :], svs_pred[None, 1:], cfg)            # (B, N, M)
     h = jnp.where(mask, h, jnp.inf)
     admissible = jnp.all(h[:, 0] >= 0.0, axis=-1)
-    min_h = jnp.min(h, axis=(1, 2))
+    min_h = jnp.min(h, axis=(1, 2), initial=jnp.inf)
     costs = jax.vmap(sub_costs, in_axes=(0, 0, 0, None, None))(xs, us, y_goals, y_prev, cfg)
     score = normalise(costs, admissible) @ jnp.asarray(cfg.eval_weights)
     score = jnp.where(admissible, score, jnp.inf)

@@ -1,0 +1,145 @@
+"""The planner's interface (SPEC §10): shapes, warm starts through lax.scan, no
+recompilation, real-time mode, hostile input and validation."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpto
+from jaxpto import planner as planner_module
+from jaxpto.model import rk4_step
+from jaxpto.sqp import shift
+
+X0 = np.array([0.0, -6.0, 0.0, 15.0, 0.0])
+SVS = np.array([[25.0, -6.0, 9.0, 0.0], [10.0, -2.0, 12.0, 0.0], [-8.0, -10.0, 14.0, 0.0],
+                [80.0, -6.0, 9.0, 0.0]])
+
+
+@pytest.fixture(scope="module")
+def pto3():
+    return jaxpto.Planner(jaxpto.PlannerConfig(), "pto3")
+
+
+@pytest.fixture(scope="module")
+def first_step(pto3):
+    memory = pto3.init(X0)
+    return pto3.step(memory, X0, SVS)
+
+
+def test_plan_shapes_and_consistency(pto3, first_step):
+    plan, memory = first_step
+    B, N = 3, pto3.cfg.horizon
+    assert plan.x.shape == (B, N + 1, 5) and plan.u.shape == (B, N, 2) and plan.u0.shape == (2,)
+    assert plan.status.shape == plan.admissible.shape == plan.cost.shape == (B,)
+    np.testing.assert_array_equal(plan.u0, plan.u[plan.choice, 0])
+    np.testing.assert_allclose(plan.x[:, 0], np.tile(X0, (B, 1)))
+    assert set(np.asarray(plan.status)) <= {0, 1} and np.all(np.isfinite(plan.x))
+    assert float(memory.y_prev) == float(plan.y_goal)
+    # the perceived SVs are the three nearest; the far one (index 3) is not perceived
+    assert sorted(np.asarray(plan.perceived_index)) == [0, 1, 2]
+
+
+def test_memory_is_the_shifted_plan(pto3, first_step):
+    plan, memory = first_step
+    xs, us = shift(plan.x, plan.u, pto3.cfg.dt)
+    np.testing.assert_allclose(memory.x, xs)
+    np.testing.assert_allclose(xs[:, :-1], plan.x[:, 1:])
+    np.testing.assert_allclose(us[:, -1], plan.u[:, -1])
+    np.testing.assert_allclose(xs[0, -1], rk4_step(plan.x[0, -1], plan.u[0, -1], pto3.cfg.dt))
+
+
+def test_step_fn_in_scan_equals_python_loop_without_recompiling(pto3):
+    svs = jnp.asarray(SVS)
+
+    def closed_loop_step(carry, _):
+        x, memory = carry
+        plan, memory = pto3.step_fn(memory, x, svs)
+        return (rk4_step(x, plan.u0, 0.1), memory), plan.u0
+
+    _, u_scan = jax.jit(lambda m: jax.lax.scan(closed_loop_step, (jnp.asarray(X0), m), None, length=3))(
+        pto3.init(X0))
+    memory, x = pto3.init(X0), jnp.asarray(X0)
+    pto3.step(memory, x, SVS)                                   # compiled once
+    size = planner_module._plan_step_jit._cache_size()
+    for k in range(3):
+        plan, memory = pto3.step(memory, x, SVS)
+        np.testing.assert_allclose(plan.u0, u_scan[k], rtol=1e-9, atol=1e-9)
+        x = rk4_step(x, plan.u0, 0.1)
+    assert planner_module._plan_step_jit._cache_size() == size  # same shapes: no recompilation
+
+
+def test_real_time_mode_does_one_iteration():
+    rti = jaxpto.Planner(jaxpto.PlannerConfig(), "pto1", options=jaxpto.SolverOptions.real_time())
+    plan, _ = rti.step(rti.init(X0), X0, SVS)
+    assert int(plan.iterations[0]) == 1 and np.all(np.isfinite(plan.x))
+
+
+@pytest.mark.parametrize("case", ["sv_on_top", "no_svs", "many_svs", "outside_bounds", "standstill"])
+def test_hostile_but_valid_input_gives_a_finite_plan(pto3, case):
+    x, svs = X0.copy(), SVS
+    if case == "sv_on_top":
+        svs = np.array([[0.0, -6.0, 15.0, 0.0]])
+    elif case == "no_svs":
+        svs = np.zeros((0, 4))
+    elif case == "many_svs":
+        rng = np.random.default_rng(0)
+        svs = np.column_stack([rng.uniform(-100, 200, 40), rng.choice([-10.0, -6.0, -2.0], 40),
+                               rng.uniform(5, 15, 40), np.zeros(40)])
+    elif case == "outside_bounds":
+        x = np.array([0.0, -11.0, 0.3, 25.0, 0.0])
+    elif case == "standstill":
+        x = np.array([0.0, -6.0, 0.0, 0.0, 0.0])
+    plan, memory = pto3.step(pto3.init(x), x, svs)
+    assert np.all(np.isfinite(plan.x)) and np.all(np.isfinite(plan.u)) and np.all(np.isfinite(memory.x))
+    names = {jaxpto.STATUS_NAMES[int(s)] for s in plan.status}
+    assert names <= set(jaxpto.STATUS_NAMES)
+    lo, hi = np.array([-1.5, -2.0]), np.array([3.0, 2.0])
+    assert np.all(plan.u >= lo - 1e-9) and np.all(plan.u <= hi + 1e-9)    # inputs always in bounds
+    if case == "outside_bounds":
+        assert "converged" not in names                    # the state bounds cannot hold at once
+    if case == "sv_on_top":
+        assert bool(plan.no_safe_candidate)
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda p, m: p.step(m, X0[:4], SVS), r"x must have shape \(5,\)"),
+    (lambda p, m: p.step(m, np.r_[X0[:4], np.nan], SVS), "x contains NaN"),
+    (lambda p, m: p.step(m, X0, SVS[:, :3]), r"svs must have shape \(n, 4\)"),
+    (lambda p, m: p.step(m, X0, np.full((2, 4), np.inf)), "svs contains NaN or inf"),
+    (lambda p, m: p.step(m._replace(x=m.x[:2]), X0, SVS), "memory.x has shape"),
+    (lambda p, m: p.step((1, 2), X0, SVS), "memory must be the PlannerMemory"),
+])
+def test_bad_input_raises_value_error_naming_it(pto3, call, match):
+    with pytest.raises(ValueError, match=match):
+        call(pto3, pto3.init(X0))
+
+
+@pytest.mark.parametrize("make, match", [
+    (lambda: jaxpto.Planner(candidates="pto7"), "unknown candidates name"),
+    (lambda: jaxpto.PlannerConfig(horizon=-5), "horizon"),
+    (lambda: jaxpto.PlannerConfig(dt=0.0), "dt"),
+    (lambda: jaxpto.PlannerConfig(v_min=30.0), "v_min"),
+    (lambda: jaxpto.PlannerConfig(r_a=0.0), "r_a"),
+    (lambda: jaxpto.SolverOptions(max_iter=0), "max_iter"),
+    (lambda: jaxpto.solve_ocp(X0, SVS, np.nan), "y_goal"),
+    (lambda: jaxpto.solve_ocp(X0, SVS, -6.0, init=(np.zeros((3, 5)), np.zeros((50, 2)))), "init"),
+])
+def test_invalid_configuration_raises(make, match):
+    with pytest.raises(ValueError, match=match):
+        make()
+
+
+def test_presets():
+    paper, default = jaxpto.PlannerConfig.paper(), jaxpto.PlannerConfig()
+    assert paper.safety_lambda == 5.0 and default.safety_lambda == 5e5
+    assert paper.replace(safety_lambda=5e5) == default and hash(paper.replace(safety_lambda=5e5)) == hash(default)
+    with pytest.raises(Exception):
+        default.horizon = 3                                # frozen
+    assert jnp.asarray(1.0).dtype == jnp.float64
+
+
+def test_solve_ocp_reports_status_and_never_nan():
+    sol = jaxpto.solve_ocp(X0, np.array([[0.0, -6.0, 15.0, 0.0]]), -6.0)   # SV centre on the EV
+    assert sol.status in jaxpto.STATUS_NAMES and np.all(np.isfinite(sol.x)) and np.isfinite(sol.cost)
+    assert sol.x.shape == (51, 5) and sol.u.shape == (50, 2) and isinstance(sol.iterations, int)
