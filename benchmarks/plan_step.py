@@ -1,0 +1,120 @@
+"""Planning-step latency of PTO1/PTO3/PTO6 versus sequential warm-started IPOPT solves.
+
+The sequence of planning problems is recorded from the paper's scenario in closed loop (the
+EV state and the SVs at every step of a PTO6 episode). On that sequence, each planner is
+called step by step from Python (compiled, warm-started from its own previous plan, as a
+car would call it at 10 Hz) in several modes:
+
+    default     what `Planner(cfg)` does (and the simulator runs)
+    real-time   SolverOptions.real_time(): one SQP iteration per step
+    converged   SolverOptions(): SQP to full convergence
+    cold        the default mode, memory reset before every step (no warm start)
+
+and the same problems are solved by CasADi + IPOPT (exact Hessian, MUMPS), one candidate
+after another, each warm-started from its own previous solution shifted by one step.
+Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6]
+(needs the `test` extra for casadi).
+"""
+
+from __future__ import annotations
+
+import argparse
+import pathlib
+import sys
+import time
+
+import jax
+import numpy as np
+
+import jaxpto
+import sim
+from jaxpto.ocp import ocp_params
+from jaxpto.sqp import shift
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+from reference_ipopt import IpoptOCP, default_params  # noqa: E402
+
+MODES = {
+    "default": None,
+    "real-time": jaxpto.SolverOptions.real_time(),
+    "converged": jaxpto.SolverOptions(),
+}
+
+
+def record_problems(n_steps: int):
+    """(ego (K, 5), svs (K, n, 4)) at every step of a PTO6 closed-loop episode."""
+    scenario = sim.paper_scenario()
+    log = sim.run_episode(scenario, jaxpto.Planner(jaxpto.PlannerConfig(), "pto6"), time_steps=False)
+    return log.steps.ego[:n_steps], log.steps.svs[:n_steps]
+
+
+def time_planner(planner: jaxpto.Planner, ego, svs, cold: bool = False):
+    """Per-step wall times (s) and the compile time (s) of the first call."""
+    memory = planner.init(ego[0])
+    start = time.perf_counter()
+    jax.block_until_ready(planner.step(memory, ego[0], svs[0]))
+    compile_s = time.perf_counter() - start
+    times = []
+    for x, s in zip(ego, svs):
+        if cold:
+            memory = planner.init(x)
+        start = time.perf_counter()
+        plan, memory = planner.step(memory, x, s)
+        jax.block_until_ready(plan.u0)
+        times.append(time.perf_counter() - start)
+    return np.array(times), compile_s
+
+
+def time_ipopt(targets, ego, svs, cfg: jaxpto.PlannerConfig, tol: float):
+    """Per-step wall time (s) of solving every candidate with IPOPT, one after another,
+    each warm-started from its own previous solution shifted; and the failure count."""
+    ipopt = IpoptOCP(default_params(), n_sv=cfg.n_perceived, tol=tol)
+    warm = [None] * len(targets)
+    times, failures = [], 0
+    for x, s in zip(ego, svs):
+        params = jax.device_get(ocp_params(x, s, 0.0, 0.0, cfg))
+        total = 0.0
+        for b, (y_goal, v_ref) in enumerate(targets):
+            result = ipopt.solve(x, params.svs[0], params.mask, y_goal, v_ref, init=warm[b])
+            total += result["solve_time"]
+            failures += not result["success"]
+            xs, us = shift(result["x"], result["u"], cfg.dt)
+            warm[b] = (np.asarray(xs), np.asarray(us))
+        times.append(total)
+    return np.array(times), failures
+
+
+def row(name, mode, times, compile_s=None, baseline=None):
+    median, p90 = np.median(times) * 1e3, np.percentile(times, 90) * 1e3
+    ratio = "" if baseline is None else f"{baseline / median:9.1f}x"
+    compile_txt = "" if compile_s is None else f"{compile_s:9.2f}"
+    return f"| {name:5s} | {mode:14s} | {median:9.3f} | {p90:9.3f} | {compile_txt:>9s} | {ratio:>10s} |"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=200, help="planning problems in the sequence")
+    parser.add_argument("--planners", default="pto1,pto3,pto6")
+    parser.add_argument("--ipopt-tol", type=float, default=1e-8)
+    args = parser.parse_args(argv)
+    cfg = jaxpto.PlannerConfig()
+    ego, svs = record_problems(args.steps)
+    print(f"{len(ego)} planning problems from the paper's scenario; JAX {jax.__version__} on "
+          f"{jax.devices()[0]}; IPOPT tol {args.ipopt_tol:g}, warm-started from its shifted solution\n")
+    print("| plan. | mode           | median ms |    p90 ms | compile s | IPOPT/ours |")
+    print("|---|---|---|---|---|---|")
+    for name in args.planners.split(","):
+        reference = jaxpto.Planner(cfg, name)
+        ipopt_times, failures = time_ipopt(reference.targets, ego, svs, cfg, args.ipopt_tol)
+        ipopt_median = np.median(ipopt_times) * 1e3
+        for mode, options in MODES.items():
+            times, compile_s = time_planner(jaxpto.Planner(cfg, name, options=options), ego, svs)
+            print(row(name, mode, times, compile_s, ipopt_median), flush=True)
+        times, _ = time_planner(reference, ego, svs, cold=True)
+        print(row(name, "cold", times, None, ipopt_median))
+        print(row(name, f"IPOPT x{len(reference.targets)}", ipopt_times) + f" ({failures} failed solves)",
+              flush=True)
+
+
+if __name__ == "__main__":
+    main()

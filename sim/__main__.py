@@ -1,0 +1,96 @@
+"""`python -m sim`: the paper's experiment in closed loop, Table II, plots and Rerun logs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+
+import jax
+
+import jaxpto
+
+from .closed_loop import run_episode
+from .metrics import episode_metrics
+from .report import table
+from .scenario import Scenario, paper_scenario
+
+PLANNERS = ("pto1", "pto3", "pto6")
+
+
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(
+        prog="python -m sim",
+        description="Run the paper's congested three-lane scenario (or a scenario file) in closed "
+                    "loop with the PTO1/PTO3/PTO6 planners and print Table II beside the paper's.")
+    parser.add_argument("--planner", choices=PLANNERS + ("all",), default="all",
+                        help="which candidate set to run (default: all three)")
+    parser.add_argument("--preset", choices=("default", "paper"), default="default",
+                        help="planner parameters: 'default' (safety weight lambda = 5e5, reproduces "
+                             "the paper's behaviour) or 'paper' (every value as printed, lambda = 5)")
+    parser.add_argument("--scenario", metavar="FILE.json",
+                        help="scenario file (fields ego, svs, sv_v_des, duration); default: the paper's")
+    parser.add_argument("--duration", type=float, metavar="S",
+                        help="episode length in seconds (default: the scenario's, 20 s for the paper's)")
+    parser.add_argument("--json", metavar="FILE", help="write the metrics and run information as JSON")
+    parser.add_argument("--rerun", metavar="FILE.rrd", help="write a Rerun recording of every episode")
+    parser.add_argument("--plot", metavar="DIR", help="write PNG figures like the paper's into DIR")
+    parser.add_argument("--no-timing", action="store_true",
+                        help="skip the per-step latency measurement (T_solve)")
+    return parser.parse_args(argv)
+
+
+def load_scenario(args) -> Scenario:
+    scenario = Scenario.from_json(args.scenario) if args.scenario else paper_scenario()
+    if args.duration is not None:
+        scenario = Scenario(scenario.ego, scenario.svs, scenario.sv_v_des, args.duration, scenario.dt)
+    return scenario
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    try:
+        scenario = load_scenario(args)
+    except (ValueError, FileNotFoundError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    cfg = jaxpto.PlannerConfig() if args.preset == "default" else jaxpto.PlannerConfig.paper()
+    names = PLANNERS if args.planner == "all" else (args.planner,)
+    print(f"jaxpto on {jax.devices()[0].platform.upper()} ({platform.processor() or platform.machine()}), "
+          f"{scenario.n_svs} SVs, {scenario.duration:g} s, preset '{args.preset}'", flush=True)
+    results, logs, info = {}, {}, {}
+    for name in names:
+        planner = jaxpto.Planner(cfg, name)
+        print(f"[{name.upper()}] {planner.n_candidates} candidates: compiling the episode and running "
+              f"{scenario.n_steps} steps ...", flush=True)
+        start = time.perf_counter()
+        log = run_episode(scenario, planner, time_steps=not args.no_timing)
+        metrics = episode_metrics(log)
+        results[name], logs[name] = metrics, log
+        info[name] = dict(compile_s=log.compile_s, episode_wall_s=log.episode_wall_s,
+                          total_s=time.perf_counter() - start, candidates=planner.targets.tolist())
+        print(f"[{name.upper()}] compiled in {log.compile_s:.1f} s, episode ran in "
+              f"{log.episode_wall_s:.2f} s, T_solve {metrics['T_solve_ms']:.2f} ms/step, "
+              f"{metrics['collisions']} footprint collisions", flush=True)
+    print()
+    print(table(results, args.preset))
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(dict(preset=args.preset, scenario=scenario.to_dict(), metrics=results, runs=info,
+                           jax=jax.__version__, device=str(jax.devices()[0])), f, indent=2)
+        print(f"\nwrote {args.json}")
+    if args.plot:
+        from .plots import write_figures
+        for path in write_figures(logs, args.plot):
+            print(f"wrote {path}")
+    if args.rerun:
+        from .rerun_log import write_recording
+        write_recording(logs, args.rerun)
+        print(f"wrote {args.rerun} (open it with: rerun {args.rerun})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
