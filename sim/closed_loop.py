@@ -79,7 +79,8 @@ _compiled: dict = {}   # (static args, shapes) -> compiled episode, so reruns sk
 
 def _compile(args, cfg, opts, idm):
     """The compiled episode for these shapes and static arguments, and its compile time (s)."""
-    key = (cfg, opts, idm, jax.tree.map(lambda a: (np.shape(a), str(jnp.result_type(a))), args))
+    leaves, treedef = jax.tree.flatten(args)
+    key = (cfg, opts, idm, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
     if key in _compiled:
         return _compiled[key], 0.0
     start = time.perf_counter()
