@@ -69,22 +69,23 @@ class QPSolution(NamedTuple):
     residual: jax.Array
 
 
-class _Side(NamedTuple):
-    """IPM variables of one side (lower or upper) of every bound, flat (n,)."""
+class _State(NamedTuple):
+    """IPM iterate. Every bound side (0: lower, 1: upper) has a slack s >= 0 and a multiplier
+    lam >= 0, soft ones also xi >= 0: s, lam, xi (2, n) over the flat primal. The residuals of
+    the iterate (r_d, r_dyn, r_x0, mu) are carried to the next iteration."""
 
+    z: jax.Array          # (n,) primal [x.ravel(), u.ravel()]
+    costate: jax.Array    # (N, nx)
     s: jax.Array
     lam: jax.Array
     xi: jax.Array
-
-
-class _State(NamedTuple):
-    z: jax.Array          # (n,) primal [x.ravel(), u.ravel()]
-    costate: jax.Array    # (N, nx)
-    lower: _Side
-    upper: _Side
     iteration: jax.Array
     residual: jax.Array
     stalled: jax.Array    # the last step produced a non-finite value and was not taken
+    r_d: jax.Array        # (n,) dual residual
+    r_dyn: jax.Array      # (N, nx) dynamics residual
+    r_x0: jax.Array       # (nx,) initial-state residual
+    mu: jax.Array         # mean complementarity
 
 
 def _split(qp: BoxQP, z):
@@ -96,14 +97,14 @@ def _flat(x, u):
     return jnp.concatenate([x.ravel(), u.ravel()])
 
 
-def _dual_residual(qp: BoxQP, z, costate, lam_lower, lam_upper):
+def _dual_residual(qp: BoxQP, z, costate, lam):
     """Gradient of the Lagrangian, flat (n,); its x_0 part is unused (x_0 is fixed)."""
     x, u = _split(qp, z)
-    gx = _mv(qp.Q, x) + qp.q
-    gx = gx.at[:-1].add(_mv(_t(qp.S), u) + _mv(_t(qp.A), costate))
-    gx = gx.at[1:].add(-costate)
+    zero = jnp.zeros_like(costate[:1])
+    gx = (_mv(qp.Q, x) + qp.q + jnp.concatenate([_mv(_t(qp.S), u) + _mv(_t(qp.A), costate), zero])
+          - jnp.concatenate([zero, costate]))
     gu = _mv(qp.R, u) + _mv(qp.S, x[:-1]) + qp.r + _mv(_t(qp.B), costate)
-    return _flat(gx, gu) - lam_lower + lam_upper
+    return _flat(gx, gu) - lam[0] + lam[1]
 
 
 def _dynamics_residual(qp: BoxQP, z):
@@ -111,148 +112,114 @@ def _dynamics_residual(qp: BoxQP, z):
     return _mv(qp.A, x[:-1]) + _mv(qp.B, u) + qp.b - x[1:], qp.x_init - x[0]
 
 
-def _max_step(v, dv, mask):
-    """Largest alpha > 0 with v + alpha dv >= 0 where mask (inf if dv never decreases v)."""
-    ratio = jnp.where(mask & (dv < 0), -v / jnp.where(dv < 0, dv, -1.0), jnp.inf)
-    return jnp.min(ratio, initial=jnp.inf)
-
-
 def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None) -> QPSolution:
     """Solve the QP to tolerance `tol` on the scaled KKT residual (at most `max_iter` IPM
     iterations). z_init: optional flat initial primal (default: zero)."""
     nx = qp.q.shape[-1]
-    lower = _flat(qp.x_lower.at[0].set(-jnp.inf), qp.u_lower)
-    upper = _flat(qp.x_upper.at[0].set(jnp.inf), qp.u_upper)
+    bound = jnp.stack([_flat(qp.x_lower.at[0].set(-jnp.inf), qp.u_lower),
+                       _flat(qp.x_upper.at[0].set(jnp.inf), qp.u_upper)])
+    sign = jnp.array([[1.0], [-1.0]], bound.dtype)    # bound constraint g = sign (z - bound) >= 0
     penalty = _flat(qp.x_penalty, qp.u_penalty)
-    has_lower, has_upper = jnp.isfinite(lower), jnp.isfinite(upper)
+    has = jnp.isfinite(bound)                           # (2, n)
     soft = jnp.isfinite(penalty)
+    has_soft = has & soft
     rho = jnp.where(soft, penalty, 1.0)
-    lower0, upper0 = jnp.where(has_lower, lower, 0.0), jnp.where(has_upper, upper, 0.0)
-    fixed_x0 = jnp.zeros_like(lower, bool).at[:nx].set(True)
+    bound0 = jnp.where(has, bound, 0.0)
+    fixed_x0 = jnp.zeros_like(penalty, bool).at[:nx].set(True)
 
     grad_scale = 1.0 + jnp.maximum(jnp.max(jnp.abs(qp.q)), jnp.max(jnp.abs(qp.r)))
-    n_compl = jnp.maximum(jnp.sum(has_lower) + jnp.sum(has_upper), 1)
+    n_compl = jnp.maximum(jnp.sum(has), 1)
 
-    def side_terms(g, side, mask, target):
-        """Residuals of one side: primal r_p, complementarities r_s, r_xi, and sigma, e."""
-        nu = rho - side.lam
-        r_p = jnp.where(mask, g + side.xi - side.s, 0.0)
-        r_s = jnp.where(mask, side.s * side.lam - target, 0.0)
-        r_xi = jnp.where(mask & soft, side.xi * nu - target, 0.0)
-        xi_over_nu = jnp.where(soft, side.xi / jnp.where(soft, nu, 1.0), 0.0)
-        lam_safe = jnp.where(mask, side.lam, 1.0)
-        sigma = jnp.where(mask, 1.0 / (side.s / lam_safe + xi_over_nu), 0.0)
-        e = -r_p - r_s / lam_safe + jnp.where(soft, r_xi / jnp.where(soft, nu, 1.0), 0.0)
-        return r_p, r_s, r_xi, sigma, jnp.where(mask, e, 0.0)
+    # The reductions below first combine the two sides (and the residuals) element-wise, so
+    # that each reduces one (n,) array: XLA's CPU backend fuses that with its operands, while
+    # it hands reductions of larger arrays (under vmap) to a library call without fusion.
 
-    def side_step(side, mask, r_s, r_xi, sigma, e, dg):
-        """Recover (ds, dlam, dxi) of one side from the primal step dg of its constraint."""
-        nu = jnp.where(soft, rho - side.lam, 1.0)
-        dlam = jnp.where(mask, sigma * (e - dg), 0.0)
-        ds = jnp.where(mask, -(r_s + side.s * dlam) / jnp.where(mask, side.lam, 1.0), 0.0)
-        dxi = jnp.where(mask & soft, (-r_xi + side.xi * dlam) / nu, 0.0)
-        return _Side(ds, dlam, dxi)
+    def complementarity(s, lam, xi):
+        c = jnp.where(has, s * lam, 0.0) + jnp.where(has_soft, xi * (rho - lam), 0.0)
+        return jnp.sum(c[0] + c[1]) / n_compl
 
-    def newton(state, fac, r_d, r_dyn, r_x0, terms_l, terms_u):
-        _, r_s_l, r_xi_l, sig_l, e_l = terms_l
-        _, r_s_u, r_xi_u, sig_u, e_u = terms_u
-        lin_x, lin_u = _split(qp, r_d - sig_l * e_l + sig_u * e_u)
-        dx, du, dcostate = riccati.solve(fac, lin_x, lin_u, qp.A, qp.B, r_dyn, r_x0)
-        dz = _flat(dx, du)
-        d_lower = side_step(state.lower, has_lower, r_s_l, r_xi_l, sig_l, e_l, dz)
-        d_upper = side_step(state.upper, has_upper, r_s_u, r_xi_u, sig_u, e_u, -dz)
-        return dz, dcostate, d_lower, d_upper
+    def with_residuals(st):
+        """st with its residuals, of which the scaled KKT residual decides termination."""
+        r_d = _dual_residual(qp, st.z, st.costate, st.lam)
+        r_dyn, r_x0 = _dynamics_residual(qp, st.z)
+        mu = complementarity(st.s, st.lam, st.xi)
+        r_p = jnp.where(has, sign * (st.z - bound0) + st.xi - st.s, 0.0)
+        # max(primal, dual / grad_scale, mu / grad_scale) as one reduction
+        # max(primal, dual / grad_scale, mu / grad_scale); r_x0 and r_dyn laid out like the x part of z
+        dyn = jnp.pad(jnp.concatenate([r_x0, r_dyn.ravel()]), (0, r_d.size - r_dyn.size - r_x0.size))
+        err = jnp.maximum(jnp.maximum(jnp.abs(r_p[0]), jnp.abs(r_p[1])),
+                          jnp.maximum(jnp.abs(dyn), jnp.abs(jnp.where(fixed_x0, 0.0, r_d)) / grad_scale))
+        residual = jnp.maximum(jnp.max(err), mu / grad_scale)
+        return st._replace(residual=residual, r_d=r_d, r_dyn=r_dyn, r_x0=r_x0, mu=mu)
 
-    def step_length(state, d_lower, d_upper):
-        alphas = []
-        for side, d, mask in ((state.lower, d_lower, has_lower), (state.upper, d_upper, has_upper)):
-            alphas += [_max_step(side.s, d.s, mask), _max_step(side.lam, d.lam, mask),
-                       _max_step(side.xi, d.xi, mask & soft),
-                       _max_step(rho - side.lam, -d.lam, mask & soft)]
-        return jnp.min(jnp.stack(alphas))
-
-    def complementarity(lower_side, upper_side):
-        total = 0.0
-        for side, mask in ((lower_side, has_lower), (upper_side, has_upper)):
-            total += jnp.sum(jnp.where(mask, side.s * side.lam, 0.0))
-            total += jnp.sum(jnp.where(mask & soft, side.xi * (rho - side.lam), 0.0))
-        return total / n_compl
-
-    def add(side, d, alpha):
-        return _Side(side.s + alpha * d.s, side.lam + alpha * d.lam, side.xi + alpha * d.xi)
-
-    def kkt_residual(state):
-        z = state.z
-        r_d = _dual_residual(qp, z, state.costate, state.lower.lam, state.upper.lam)
-        r_dyn, r_x0 = _dynamics_residual(qp, z)
-        g_l, g_u = z - lower0, upper0 - z
-        mu = complementarity(state.lower, state.upper)
-        r_p_l = jnp.where(has_lower, g_l + state.lower.xi - state.lower.s, 0.0)
-        r_p_u = jnp.where(has_upper, g_u + state.upper.xi - state.upper.s, 0.0)
-        primal = jnp.maximum(jnp.max(jnp.abs(jnp.concatenate([r_p_l, r_p_u]))),
-                             jnp.maximum(jnp.max(jnp.abs(r_dyn)), jnp.max(jnp.abs(r_x0))))
-        dual = jnp.max(jnp.abs(jnp.where(fixed_x0, 0.0, r_d))) / grad_scale
-        return jnp.maximum(primal, jnp.maximum(dual, mu / grad_scale)), (r_d, r_dyn, r_x0, g_l, g_u, mu)
-
-    def iterate(state):
-        _, (r_d, r_dyn, r_x0, g_l, g_u, mu) = kkt_residual(state)
-        # predictor (affine scaling): target complementarity 0
-        terms_l = side_terms(g_l, state.lower, has_lower, 0.0)
-        terms_u = side_terms(g_u, state.upper, has_upper, 0.0)
-        sigma_x, sigma_u = _split(qp, terms_l[3] + terms_u[3])
+    def iterate(st):
+        nu = rho - st.lam
+        r_p = jnp.where(has, sign * (st.z - bound0) + st.xi - st.s, 0.0)
+        # the divisions of the iteration: reciprocals of s, lam, xi, nu (1 where unused)
+        used = jnp.stack([has, has, has_soft, has_soft])
+        inv = 1.0 / jnp.where(used, jnp.stack([st.s, st.lam, st.xi, nu]), 1.0)
+        sigma = jnp.where(has, 1.0 / (st.s * inv[1] + jnp.where(soft, st.xi * inv[3], 0.0)), 0.0)
+        sigma_x, sigma_u = _split(qp, sigma[0] + sigma[1])
         eye_x = jnp.eye(nx, dtype=qp.Q.dtype)
         eye_u = jnp.eye(qp.R.shape[-1], dtype=qp.R.dtype)
         fac = riccati.factorize(qp.Q + sigma_x[:, :, None] * eye_x, qp.R + sigma_u[:, :, None] * eye_u,
                                 qp.S, qp.A, qp.B)
-        dz, dcost, dl, du_ = newton(state, fac, r_d, r_dyn, r_x0, terms_l, terms_u)
-        alpha_aff = jnp.minimum(1.0, step_length(state, dl, du_))
-        mu_aff = complementarity(add(state.lower, dl, alpha_aff), add(state.upper, du_, alpha_aff))
-        centring = (mu_aff / jnp.maximum(mu, 1e-300)) ** 3
+
+        def newton(r_s, r_xi):
+            """Newton step (dz, dcostate, ds, dlam, dxi) for the complementarity residuals
+            r_s of s lam and r_xi of xi nu; s, xi and the multipliers eliminated."""
+            e = jnp.where(has, -r_p - r_s * inv[1] + r_xi * inv[3], 0.0)
+            lin_x, lin_u = _split(qp, st.r_d - sigma[0] * e[0] + sigma[1] * e[1])
+            dx, du, dcostate = riccati.solve(fac, lin_x, lin_u, qp.A, qp.B, st.r_dyn, st.r_x0)
+            dz = _flat(dx, du)
+            dlam = jnp.where(has, sigma * (e - sign * dz), 0.0)
+            ds = jnp.where(has, -(r_s + st.s * dlam) * inv[1], 0.0)
+            dxi = jnp.where(has_soft, (st.xi * dlam - r_xi) * inv[3], 0.0)
+            return dz, dcostate, ds, dlam, dxi
+
+        def step_length(ds, dlam, dxi):
+            """Largest alpha with s, lam, xi, nu + alpha (ds, dlam, dxi, -dlam) >= 0: one over
+            the largest rate -dv / v (inf if nothing decreases)."""
+            rate = [jnp.where(used[i] & (dv < 0), -dv * inv[i], 0.0)
+                    for i, dv in enumerate((ds, dlam, dxi, -dlam))]
+            rate = jnp.maximum(jnp.maximum(rate[0], rate[1]), jnp.maximum(rate[2], rate[3]))
+            return 1.0 / jnp.max(jnp.maximum(rate[0], rate[1]))
+
+        # predictor (affine scaling): target complementarity 0
+        r_s = jnp.where(has, st.s * st.lam, 0.0)
+        r_xi = jnp.where(has_soft, st.xi * nu, 0.0)
+        _, _, ds, dlam, dxi = newton(r_s, r_xi)
+        alpha_aff = jnp.minimum(1.0, step_length(ds, dlam, dxi))
+        mu_aff = complementarity(st.s + alpha_aff * ds, st.lam + alpha_aff * dlam, st.xi + alpha_aff * dxi)
+        target = (mu_aff / jnp.maximum(st.mu, 1e-300)) ** 3 * st.mu
         # corrector: centring target and second-order term of the complementarity
-        target = centring * mu
+        r_s = jnp.where(has, st.s * st.lam - target + ds * dlam, 0.0)
+        r_xi = jnp.where(has_soft, st.xi * nu - target - dxi * dlam, 0.0)
+        dz, dcost, ds, dlam, dxi = newton(r_s, r_xi)
+        alpha = jnp.minimum(1.0, 0.995 * step_length(ds, dlam, dxi))
+        new = with_residuals(st._replace(
+            z=st.z + alpha * dz, costate=st.costate + alpha * dcost, s=st.s + alpha * ds,
+            lam=st.lam + alpha * dlam, xi=st.xi + alpha * dxi, iteration=st.iteration + 1))
+        # at the round-off floor a step can overflow or start to diverge: keep the last
+        # iterate and stop (a non-finite z, costate or lam shows in the residual)
+        accept = jnp.isfinite(new.residual) & ~((new.residual > 2.0 * st.residual)
+                                                & (st.residual < 1e-5))
+        return jax.tree.map(lambda a, b: jnp.where(accept, a, b), new, st._replace(
+            iteration=new.iteration, stalled=True, r_d=new.r_d, r_dyn=new.r_dyn, r_x0=new.r_x0, mu=new.mu))
 
-        def corrected(g, side, d, mask):
-            t = side_terms(g, side, mask, target)
-            nu = rho - side.lam
-            r_s = t[1] + jnp.where(mask, d.s * d.lam, 0.0)
-            r_xi = t[2] + jnp.where(mask & soft, d.xi * (-d.lam), 0.0)
-            lam_safe = jnp.where(mask, side.lam, 1.0)
-            e = jnp.where(mask, -t[0] - r_s / lam_safe
-                          + jnp.where(soft, r_xi / jnp.where(soft, nu, 1.0), 0.0), 0.0)
-            return t[0], r_s, r_xi, t[3], e
-
-        terms_l = corrected(g_l, state.lower, dl, has_lower)
-        terms_u = corrected(g_u, state.upper, du_, has_upper)
-        dz, dcost, dl, du_ = newton(state, fac, r_d, r_dyn, r_x0, terms_l, terms_u)
-        alpha = jnp.minimum(1.0, 0.995 * step_length(state, dl, du_))
-        new = _State(state.z + alpha * dz, state.costate + alpha * dcost,
-                     add(state.lower, dl, alpha), add(state.upper, du_, alpha),
-                     state.iteration + 1, state.residual, state.stalled)
-        new = new._replace(residual=kkt_residual(new)[0])
-        # at the round-off floor a step can overflow: keep the last finite iterate and stop
-        finite = jnp.isfinite(new.residual) & jnp.all(jnp.isfinite(new.z))
-        return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
-                            state._replace(iteration=state.iteration + 1, stalled=True))
-
-    z0 = jnp.zeros_like(lower) if z_init is None else z_init
+    z0 = jnp.zeros_like(penalty) if z_init is None else z_init
     z0 = z0.at[:nx].set(qp.x_init)
-
-    def init_side(g, mask):
-        s = jnp.where(mask, jnp.maximum(g, 1.0), 1.0)
-        lam = jnp.where(mask, jnp.minimum(1.0, 0.5 * rho), 0.0)
-        xi = jnp.where(mask & soft, 1.0, 0.0)
-        return _Side(s, lam, xi)
-
-    state = _State(z0, jnp.zeros_like(qp.b), init_side(z0 - lower0, has_lower),
-                   init_side(upper0 - z0, has_upper), jnp.array(0), jnp.array(jnp.inf, qp.q.dtype),
-                   jnp.array(False))
-    state = state._replace(residual=kkt_residual(state)[0])
+    g0 = sign * (z0 - bound0)
+    state = with_residuals(_State(
+        z0, jnp.zeros_like(qp.b), s=jnp.where(has, jnp.maximum(g0, 1.0), 1.0),
+        lam=jnp.where(has, jnp.minimum(1.0, 0.5 * rho), 0.0), xi=jnp.where(has_soft, 1.0, 0.0),
+        iteration=jnp.array(0), residual=jnp.array(jnp.inf, qp.q.dtype), stalled=jnp.array(False),
+        r_d=jnp.zeros_like(z0), r_dyn=jnp.zeros_like(qp.b), r_x0=jnp.zeros_like(qp.x_init),
+        mu=jnp.array(0.0, qp.q.dtype)))
     state = jax.lax.while_loop(
         lambda st: (st.iteration < max_iter) & (st.residual > tol) & ~st.stalled,
         iterate, state)
     x, u = _split(qp, state.z)
-    violation = jnp.sum(jnp.where(has_lower & soft, state.lower.xi, 0.0)
-                        + jnp.where(has_upper & soft, state.upper.xi, 0.0))
-    return QPSolution(x, u, state.costate, jnp.where(has_lower, state.lower.lam, 0.0),
-                      jnp.where(has_upper, state.upper.lam, 0.0), violation, state.iteration,
-                      state.residual <= tol, state.residual)
+    return QPSolution(x, u, state.costate, jnp.where(has[0], state.lam[0], 0.0),
+                      jnp.where(has[1], state.lam[1], 0.0), jnp.sum(jnp.where(has_soft, state.xi, 0.0)),
+                      state.iteration, state.residual <= tol, state.residual)

@@ -20,6 +20,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+from jax import lax
 
 
 def _mm(a, b):
@@ -28,8 +29,15 @@ def _mm(a, b):
 
 
 def _mv(a, v):
-    """Matrix-vector product a (..., n, m) @ v (..., m)."""
-    return jnp.sum(a * v[..., None, :], axis=-1)
+    """Matrix-vector product a (..., n, m) @ v (..., m), written out as a sum of m element-wise
+    products: no reduction op, so it fuses with its neighbours (XLA's CPU backend hands large
+    reductions of tiny axes to a slow library call)."""
+    return sum(a[..., :, j] * v[..., j, None] for j in range(a.shape[-1]))
+
+
+def _mm_sum(a, b):
+    """`_mm` written out as a sum of element-wise products (see `_mv`), for stacks of stages."""
+    return sum(a[..., :, k, None] * b[..., None, k, :] for k in range(a.shape[-1]))
 
 
 def _t(a):
@@ -65,22 +73,51 @@ class Factorization(NamedTuple):
     R_inv: jax.Array
 
 
-def factorize(Q, R, S, A, B) -> Factorization:
-    """Backward Riccati recursion of the matrices. Requires R_k + B_k' P_{k+1} B_k > 0."""
+def _stage(a, k):
+    """a[k] for a traced stage index k. Stage data is indexed rather than passed to `lax.scan`
+    as xs: under vmap a scan moves the stage axis of its xs in front of the batch axis, which
+    copies them on every call, while this index stays a dynamic slice."""
+    return lax.dynamic_index_in_dim(a, k, keepdims=False)
 
-    def backward(P_next, stage):
-        Q_k, R_k, S_k, A_k, B_k = stage
+
+def _sym(P):
+    return 0.5 * (P + _t(P))
+
+
+def factorize(Q, R, S, A, B) -> Factorization:
+    """Backward Riccati recursion of the matrices. Requires R_k + B_k' P_{k+1} B_k > 0.
+
+    Each P is symmetrised, P <- (P + P') / 2: where it is read in the recursion and, for all
+    stages at once, in the result (not inside the step, where it would duplicate the products).
+    A' (P A) is a sum of element-wise products (`_mm_sum`): as a reduction it would be one of
+    the reductions XLA's CPU backend hands to a slow library call for large batches."""
+
+    def backward(P_next, k):
+        Q_k, R_k, S_k, A_k, B_k = (_stage(a, k) for a in (Q, R, S, A, B))
+        P_next = _sym(P_next)
         BtP = _mm(_t(B_k), P_next)                        # (nu, nx)
         R_bar = R_k + _mm(BtP, B_k)
         G = S_k + _mm(BtP, A_k)                            # (nu, nx)
         R_inv = spd_inverse(R_bar)
         K = -_mm(R_inv, G)
-        P = Q_k + _mm(_t(A_k), _mm(P_next, A_k)) + _mm(_t(G), K)
-        P = 0.5 * (P + _t(P))
+        P = Q_k + _mm_sum(_t(A_k), _mm(P_next, A_k)) + _mm(_t(G), K)
         return P, (P, K, R_inv)
 
-    _, (P, K, R_inv) = jax.lax.scan(backward, Q[-1], (Q[:-1], R, S, A, B), reverse=True, unroll=10)
-    return Factorization(jnp.concatenate([P, Q[-1:]]), K, R_inv)
+    _, (P, K, R_inv) = lax.scan(backward, Q[-1], jnp.arange(R.shape[0]), reverse=True)
+    return Factorization(_sym(jnp.concatenate([P, Q[-1:]])), K, R_inv)
+
+
+def _linear_recursion(M, c, v0, reverse=False):
+    """All states v (N+1, n) of v_{k+1} = M_k v_k + c_k from v_0 = v0, or with reverse of
+    v_k = M_k' v_{k+1} + c_k from v_N = v0."""
+
+    def step(v, k):
+        M_k, c_k = _stage(M, k), _stage(c, k)
+        v = _mv(_t(M_k) if reverse else M_k, v) + c_k
+        return v, v
+
+    _, v = lax.scan(step, v0, jnp.arange(c.shape[0]), reverse=reverse)
+    return jnp.concatenate([v, v0[None]] if reverse else [v0[None], v])
 
 
 def solve(fac: Factorization, q, r, A, B, b, x0):
@@ -89,24 +126,19 @@ def solve(fac: Factorization, q, r, A, B, b, x0):
     Returns (x (N+1, nx), u (N, nu), costate (N, nx)) where costate[k] is the multiplier of
     the dynamics x_{k+1} = A_k x_k + B_k u_k + b_k (stationarity in x_{k+1}:
     ... - costate[k] + A_{k+1}' costate[k+1] = 0).
+
+    With the closed-loop matrices A_cl = A + B K, both sweeps are linear recursions of one
+    matrix-vector product per stage; everything else is computed for all stages at once:
+        p_k = q_k + K_k' r_k + A_cl_k' (P_{k+1} b_k + p_{k+1}),     p_N = q_N,
+        k_k = -R_inv_k (r_k + B_k' (P_{k+1} b_k + p_{k+1})),
+        x_{k+1} = A_cl_k x_k + B_k k_k + b_k,   u_k = K_k x_k + k_k.
     """
-
-    def backward(p_next, stage):
-        P_next, K, R_inv, q_k, r_k, A_k, B_k, b_k = stage
-        Pb = _mv(P_next, b_k) + p_next
-        g_u = r_k + _mv(_t(B_k), Pb)
-        p = q_k + _mv(_t(A_k), Pb) + _mv(_t(K), g_u)
-        return p, (p_next, -_mv(R_inv, g_u))
-
-    _, (p_next, k_ff) = jax.lax.scan(
-        backward, q[-1], (fac.P[1:], fac.K, fac.R_inv, q[:-1], r, A, B, b), reverse=True, unroll=10)
-
-    def forward(x, stage):
-        K, k, A_k, B_k, b_k = stage
-        u = _mv(K, x) + k
-        return _mv(A_k, x) + _mv(B_k, u) + b_k, (x, u)
-
-    x_N, (x, u) = jax.lax.scan(forward, x0, (fac.K, k_ff, A, B, b), unroll=10)
-    x = jnp.concatenate([x, x_N[None]])
-    costate = _mv(fac.P[1:], x[1:]) + p_next
-    return x, u, costate
+    P_next = fac.P[1:]
+    A_cl = A + _mm_sum(B, fac.K)
+    Pb = _mv(P_next, b)
+    h = q[:-1] + _mv(_t(fac.K), r) + _mv(_t(A_cl), Pb)
+    p_next = _linear_recursion(A_cl, h, q[-1], reverse=True)[1:]
+    k_ff = -_mv(fac.R_inv, r + _mv(_t(B), Pb + p_next))
+    x = _linear_recursion(A_cl, _mv(B, k_ff) + b, x0)
+    u = _mv(fac.K, x[:-1]) + k_ff
+    return x, u, _mv(P_next, x[1:]) + p_next
