@@ -25,10 +25,11 @@ from .model import NU, NX, predict_svs
 from .perception import perceive
 from .validation import as_array
 
-# The planner's default: warm-started SQP capped at two iterations per control step, each
-# QP to 1e-6 in at most 10 interior-point iterations (benchmarks/closed_loop_modes.py
-# compares it with full convergence in closed loop).
-PLANNER_OPTIONS = SolverOptions(max_iter=2, qp_tol=1e-6, qp_max_iter=10)
+# The planner's default: warm-started SQP capped at five iterations per control step, each
+# QP to 1e-6 in at most 10 interior-point iterations. Fewer SQP iterations change the closed
+# loop (with 2 or 3, PTO1 no longer stays behind the slow centre lane as it does when every
+# step converges); benchmarks/closed_loop_modes.py compares the modes.
+PLANNER_OPTIONS = SolverOptions(max_iter=5, qp_tol=1e-6, qp_max_iter=10)
 
 
 class PlannerMemory(NamedTuple):
@@ -108,7 +109,7 @@ class Planner:
 
     cfg: PlannerConfig (default preset if None); candidates: "pto1" | "pto3" | "pto6" or a
     list of (y_goal, v_ref); options: SolverOptions (default PLANNER_OPTIONS: a warm-started
-    SQP capped at 2 iterations; SolverOptions() converges fully; SolverOptions.real_time()
+    SQP capped at 5 iterations; SolverOptions() converges fully; SolverOptions.real_time()
     does one iteration).
     """
 

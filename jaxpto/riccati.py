@@ -45,9 +45,13 @@ def _t(a):
 
 
 def spd_inverse(m):
-    """Inverse of a small symmetric positive definite matrix (n, n), n static, via a
-    written-out Cholesky factorisation (no LAPACK call per matrix)."""
+    """Inverse of a small symmetric positive definite matrix (n, n), n static, from its lower
+    triangle: for n = 2 in closed form, else via a written-out Cholesky factorisation (no
+    LAPACK call per matrix)."""
     n = m.shape[-1]
+    if n == 2:
+        a, b, d = m[0, 0], m[1, 0], m[1, 1]
+        return jnp.stack([jnp.stack([d, -b]), jnp.stack([-b, a])]) / (a * d - b * b)
     L = [[None] * n for _ in range(n)]
     for j in range(n):
         d = m[j, j] - sum(L[j][k] ** 2 for k in range(j))
