@@ -25,11 +25,12 @@ from .model import NU, NX, predict_svs
 from .perception import perceive
 from .validation import as_array
 
-# The planner's default: warm-started SQP capped at five iterations per control step. Cheaper
-# settings change the closed loop: with 2 or 3 SQP iterations PTO1 no longer stays behind the
-# slow centre lane as it does when every step converges, and with QPs solved only to 1e-6
-# PTO3 switches back more often (P_LC 97.5 %); benchmarks/closed_loop_modes.py compares modes.
-PLANNER_OPTIONS = SolverOptions(max_iter=5)
+# The planner's default: warm-started SQP capped at five iterations per control step, QPs to
+# 1e-8 in at most 15 interior-point iterations. Cheaper settings change the closed loop: with
+# 2 or 3 SQP iterations PTO1 no longer stays behind the slow centre lane as it does when every
+# step converges, and with QPs to 1e-6 PTO3 switches back more often (P_LC 97.5 %);
+# benchmarks/closed_loop_modes.py compares the modes.
+PLANNER_OPTIONS = SolverOptions(max_iter=5, qp_tol=1e-8, qp_max_iter=15)
 
 
 class PlannerMemory(NamedTuple):
