@@ -131,8 +131,8 @@ def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None) -> QPS
     n_compl = jnp.maximum(jnp.sum(has), 1)
 
     # The reductions below first combine the two sides (and the residuals) element-wise, so
-    # that each reduces one (n,) array: XLA's CPU backend fuses that with its operands, while
-    # it hands reductions of larger arrays (under vmap) to a library call without fusion.
+    # that each reduces one (n,) array: XLA's CPU backend fuses such a reduction with its
+    # operands, while it hands larger ones (vmap multiplies the size) to a library call.
 
     def complementarity(s, lam, xi):
         c = jnp.where(has, s * lam, 0.0) + jnp.where(has_soft, xi * (rho - lam), 0.0)
@@ -144,8 +144,7 @@ def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None) -> QPS
         r_dyn, r_x0 = _dynamics_residual(qp, st.z)
         mu = complementarity(st.s, st.lam, st.xi)
         r_p = jnp.where(has, sign * (st.z - bound0) + st.xi - st.s, 0.0)
-        # max(primal, dual / grad_scale, mu / grad_scale) as one reduction
-        # max(primal, dual / grad_scale, mu / grad_scale); r_x0 and r_dyn laid out like the x part of z
+        # max(primal, dual / grad_scale, mu / grad_scale), with r_x0 and r_dyn laid out like z
         dyn = jnp.pad(jnp.concatenate([r_x0, r_dyn.ravel()]), (0, r_d.size - r_dyn.size - r_x0.size))
         err = jnp.maximum(jnp.maximum(jnp.abs(r_p[0]), jnp.abs(r_p[1])),
                           jnp.maximum(jnp.abs(dyn), jnp.abs(jnp.where(fixed_x0, 0.0, r_d)) / grad_scale))

@@ -9,9 +9,13 @@ R (N, nu, nu), r (N, nu), S (N, nu, nx), A (N, nx, nx), B (N, nx, nu), b (N, nx)
 
 `factorize` runs the backward recursion of the matrices once; `solve` reuses it for any
 right-hand side (q, r, b, x0), so that an interior-point method pays one factorisation
-per iteration for both its predictor and corrector. The small matrix algebra is written
-out as broadcast products (`_mm`) rather than `jnp.dot`: under `vmap` these stay
-element-wise and fuse, where batched tiny dot products are dispatched one by one.
+per iteration for both its predictor and corrector.
+
+Performance notes (XLA CPU, under vmap, small nx, nu): the small matrix algebra is written
+out as broadcast products rather than `jnp.dot` (batched tiny dot products are dispatched
+one by one): `_mm` as a reduction, which bounds the fusion, or `_mv`/`_mm_sum` as sums of
+element-wise products, which fuse with their neighbours (and avoid XLA handing large
+reductions to a slow library call). The recursions index their stage data (`_stage`).
 """
 
 from __future__ import annotations
