@@ -39,8 +39,9 @@ def _cell(value) -> str:
 
 
 def table(results: dict, preset: str) -> str:
-    """A Markdown table: for each planner in `results` ({name: metrics dict}), our row and,
-    with the default preset, the paper's and the reference's rows."""
+    """A Markdown table: for each planner in `results` ({name: metrics dict}), our row (its
+    source names the preset unless it is `default`) followed by the paper's and the
+    reference's rows for comparison."""
     header = "| planner | source | " + " | ".join(COLUMNS) + " |"
     lines = [header, "|" + "---|" * (len(COLUMNS) + 2)]
     for name, metrics in results.items():
