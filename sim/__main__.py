@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -45,7 +46,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def load_scenario(args) -> Scenario:
     scenario = Scenario.from_json(args.scenario) if args.scenario else paper_scenario()
     if args.duration is not None:
-        scenario = Scenario(scenario.ego, scenario.svs, scenario.sv_v_des, args.duration, scenario.dt)
+        scenario = dataclasses.replace(scenario, duration=args.duration)
     return scenario
 
 

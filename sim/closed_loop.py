@@ -1,7 +1,7 @@
 """The closed loop (SPEC §7): a `lax.scan` over control steps, one compiled program.
 
 Each step perceives (inside the planner), plans every candidate as a batch lane, applies
-u_0 through the RK4 plant, moves the SVs by IDM, and logs what the metrics and the Rerun
+u_0 through the RK4 plant, moves the SVs (IDM and the scenario's behaviour modes), and logs what the metrics and the Rerun
 recording need. `simulate` is the pure episode function (vmap it over scenarios of the same
 size); `run_episode` compiles it, runs it, times the planner step as a car would call it
 (compiled, from Python, at every recorded state) and returns an `EpisodeLog`.
@@ -22,8 +22,9 @@ from jaxpto.config import PlannerConfig, SolverOptions
 from jaxpto.model import rk4_step
 from jaxpto.planner import plan_step
 
+from . import behaviour as traffic
+from .behaviour import BehaviourParams, TrafficState
 from .scenario import Scenario
-from .traffic import IDMParams, traffic_step
 
 
 class StepLog(NamedTuple):
@@ -54,37 +55,39 @@ class StepLog(NamedTuple):
 
 
 def simulate(scenario: Scenario, targets, memory, cfg: PlannerConfig, opts: SolverOptions,
-             idm: IDMParams = IDMParams()):
+             traffic_params: BehaviourParams = BehaviourParams()):
     """Run one episode; pure (jit/vmap it). targets (B, 2); memory: the planner's initial
     memory. Returns (StepLog with a leading K axis, final ego (5,), final svs (n, 4))."""
 
-    def step(carry, _):
-        ego, svs, mem = carry
+    def step(carry, k):
+        ego, traffic_state, mem = carry
+        svs = traffic_state.svs
         plan, mem = plan_step(mem, ego, svs, targets, cfg, opts)
         ego_next = rk4_step(ego, plan.u0, cfg.dt)
-        svs_next = traffic_step(svs, scenario.sv_v_des, ego, scenario.dt, idm)
+        traffic_next = traffic.step(traffic_state, scenario.sv_v_des, scenario.behaviour, ego,
+                                    k * scenario.dt, scenario.dt, traffic_params)
         record = StepLog(ego, svs, plan.u0, plan.choice, plan.y_goal, plan.v_ref, plan.x, plan.u,
                          plan.status, plan.iterations, plan.cost, plan.admissible, plan.score,
                          plan.min_h, plan.sub_costs, plan.no_safe_candidate, plan.perceived_index)
-        return (ego_next, svs_next, mem), record
+        return (ego_next, traffic_next, mem), record
 
-    (ego, svs, _), steps = jax.lax.scan(step, (scenario.ego, scenario.svs, memory), None,
-                                        length=scenario.n_steps)
-    return steps, ego, svs
+    start = (scenario.ego, TrafficState.initial(scenario.svs), memory)
+    (ego, traffic_state, _), steps = jax.lax.scan(step, start, jnp.arange(scenario.n_steps))
+    return steps, ego, traffic_state.svs
 
 
-_simulate_jit = jax.jit(simulate, static_argnames=("cfg", "opts", "idm"))
+_simulate_jit = jax.jit(simulate, static_argnames=("cfg", "opts", "traffic_params"))
 _compiled: dict = {}   # (static args, shapes) -> compiled episode, so reruns skip compilation
 
 
-def _compile(args, cfg, opts, idm):
+def _compile(args, cfg, opts, traffic_params):
     """The compiled episode for these shapes and static arguments, and its compile time (s)."""
     leaves, treedef = jax.tree.flatten(args)
-    key = (cfg, opts, idm, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
+    key = (cfg, opts, traffic_params, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
     if key in _compiled:
         return _compiled[key], 0.0
     start = time.perf_counter()
-    _compiled[key] = _simulate_jit.lower(*args, cfg=cfg, opts=opts, idm=idm).compile()
+    _compiled[key] = _simulate_jit.lower(*args, cfg=cfg, opts=opts, traffic_params=traffic_params).compile()
     return _compiled[key], time.perf_counter() - start
 
 
@@ -137,11 +140,12 @@ def time_planner_steps(planner: jaxpto.Planner, ego, svs) -> np.ndarray:
 
 
 def run_episode(scenario: Scenario, planner: jaxpto.Planner, *, time_steps: bool = True,
-                idm: IDMParams = IDMParams()) -> EpisodeLog:
+                traffic_params: BehaviourParams = BehaviourParams()) -> EpisodeLog:
     """Run `scenario` in closed loop with `planner`, as one compiled program.
 
     time_steps: also measure the planner's per-step latency (T_solve) by calling its
     compiled step from Python at every recorded state (what a car does at 10 Hz).
+    traffic_params: the SVs' IDM and lane-change parameters (`sim.BehaviourParams`).
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
@@ -154,7 +158,7 @@ def run_episode(scenario: Scenario, planner: jaxpto.Planner, *, time_steps: bool
     targets = jnp.asarray(planner.targets)
     memory = planner.init(np.asarray(scenario.ego))
     args = (scenario, targets, memory)
-    compiled, compile_s = _compile(args, planner.cfg, planner.options, idm)
+    compiled, compile_s = _compile(args, planner.cfg, planner.options, traffic_params)
     start = time.perf_counter()
     steps, ego_K, svs_K = jax.block_until_ready(compiled(*args))
     wall_s = time.perf_counter() - start

@@ -1,4 +1,5 @@
-"""A traffic scenario: the EV's initial state, the SVs and their desired speeds (SPEC §7).
+"""A traffic scenario: the EV's initial state, the SVs, their desired speeds and behaviour
+modes (SPEC §7; the modes of `behaviour.py` go beyond the paper, which has none).
 
 `Scenario` is a frozen dataclass registered as a JAX pytree: its arrays are the leaves
 (so `jit`, `vmap` and `jax.tree.map` see through it) and `duration`, `dt` are static.
@@ -14,7 +15,11 @@ JSON layout (`to_json` / `from_json` / `from_dict`); `dt` may be left out (0.1):
      "svs": [[ox, oy, vx, vy], ...],
      "sv_v_des": [v_des, ...],
      "duration": 20.0,
-     "dt": 0.1}
+     "dt": 0.1,
+     "behaviour": {"brake_time": [t or null, ...], ...}}
+
+`behaviour` may be left out (IDM-only traffic, as in the paper); when given it holds every
+field of `sim.behaviour.Behaviour`, one entry per SV, with null for "never" times.
 """
 
 from __future__ import annotations
@@ -29,12 +34,16 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .behaviour import Behaviour
 from .geometry import footprints_overlap, sv_overlap_matrix
 
 DT = 0.1                                         # s, the simulator's step (SPEC §7)
 _ARRAY_FIELDS = ("ego", "svs", "sv_v_des")
 _STATIC_FIELDS = ("duration", "dt")
-_JSON_FIELDS = _ARRAY_FIELDS + _STATIC_FIELDS
+_CHILDREN = _ARRAY_FIELDS + ("behaviour",)
+_JSON_FIELDS = _ARRAY_FIELDS + _STATIC_FIELDS + ("behaviour",)
+_TIME_FIELDS = ("brake_time", "speed_change_time")   # inf (JSON null): never
+_FLAG_FIELDS = ("lane_changes", "cut_in")
 _REQUIRED_JSON_FIELDS = _ARRAY_FIELDS + ("duration",)
 
 
@@ -72,6 +81,7 @@ class Scenario:
     sv_v_des  (n,)   IDM desired speed of each SV (m/s), >= 0.
     duration  float  episode length (s), a positive multiple of dt (static).
     dt        float  simulator step (s), 0.1 by default (static).
+    behaviour Behaviour  per-SV modes (`sim.behaviour`); default: IDM only, as in the paper.
 
     A batch of scenarios (`stack_scenarios`) has a leading axis on every array.
     """
@@ -81,6 +91,7 @@ class Scenario:
     sv_v_des: Any
     duration: float = 20.0
     dt: float = DT
+    behaviour: Any = None
 
     def __post_init__(self) -> None:
         dt = _static_float("dt", self.dt)
@@ -96,9 +107,11 @@ class Scenario:
         object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "duration", duration)
         arrays = [getattr(self, name) for name in _ARRAY_FIELDS]
-        if any(_is_tracer(a) for a in arrays):   # built inside jit/vmap: no validation
+        if any(_is_tracer(a) for a in arrays + list(self.behaviour or ())):   # inside jit/vmap
             for name, array in zip(_ARRAY_FIELDS, arrays):
                 object.__setattr__(self, name, jnp.asarray(array, dtype=float))
+            if self.behaviour is None:
+                object.__setattr__(self, "behaviour", Behaviour.idm_only(self.svs.shape[0], self.sv_v_des))
             return
         ego, svs, v_des = (_float_array(name, a) for name, a in zip(_ARRAY_FIELDS, arrays))
         if svs.size == 0:
@@ -108,6 +121,8 @@ class Scenario:
         _validate(ego, svs, v_des)
         for name, array in zip(_ARRAY_FIELDS, (ego, svs, v_des)):
             object.__setattr__(self, name, jnp.asarray(array, dtype=float))
+        behaviour = Behaviour.idm_only(svs.shape[0], v_des) if self.behaviour is None else self.behaviour
+        object.__setattr__(self, "behaviour", _validated_behaviour(behaviour, svs.shape[0]))
 
     # ------------------------------------------------------------------ properties
     @property
@@ -126,9 +141,12 @@ class Scenario:
         if np.ndim(self.ego) != 1:
             raise ValueError("to_dict / to_json write one scenario; this one is a batch "
                              f"(ego has shape {np.shape(self.ego)})")
+        behaviour = {name: [None if np.isinf(v) else float(v) for v in np.asarray(value)]
+                     if name in _TIME_FIELDS else np.asarray(value).tolist()
+                     for name, value in self.behaviour._asdict().items()}
         return {"ego": np.asarray(self.ego).tolist(), "svs": np.asarray(self.svs).tolist(),
                 "sv_v_des": np.asarray(self.sv_v_des).tolist(),
-                "duration": self.duration, "dt": self.dt}
+                "duration": self.duration, "dt": self.dt, "behaviour": behaviour}
 
     def to_json(self, path) -> None:
         """Write the scenario to a JSON file (layout in the module docstring)."""
@@ -149,7 +167,8 @@ class Scenario:
         for name in _ARRAY_FIELDS:               # no strings or nested dicts posing as numbers
             _check_numbers(name, data[name])
         return cls(ego=data["ego"], svs=data["svs"], sv_v_des=data["sv_v_des"],
-                   duration=data["duration"], dt=data.get("dt", DT))
+                   duration=data["duration"], dt=data.get("dt", DT),
+                   behaviour=_behaviour_from_dict(data["behaviour"]) if "behaviour" in data else None)
 
     @classmethod
     def from_json(cls, path) -> "Scenario":
@@ -170,6 +189,49 @@ def _check_numbers(name: str, value) -> None:
             _check_numbers(name, item)
     elif isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ValueError(f"{name}: expected numbers, found {value!r}")
+
+
+def _behaviour_from_dict(data) -> Behaviour:
+    """A Behaviour from its JSON object (null times: never); ValueError naming the field."""
+    if not isinstance(data, dict):
+        raise ValueError(f"behaviour must be a JSON object, got {type(data).__name__}")
+    missing = [name for name in Behaviour._fields if name not in data]
+    unknown = sorted(set(data) - set(Behaviour._fields))
+    if missing or unknown:
+        raise ValueError(f"behaviour: missing field(s) {missing}, unknown field(s) {unknown}; "
+                         f"expected {', '.join(Behaviour._fields)}")
+    fields = {}
+    for name in Behaviour._fields:
+        values = data[name]
+        if not isinstance(values, list):
+            raise ValueError(f"behaviour.{name}: expected a list (one entry per SV), got {values!r}")
+        if name in _TIME_FIELDS:
+            values = [math.inf if v is None else v for v in values]
+        if name in _FLAG_FIELDS:
+            if not all(isinstance(v, bool) for v in values):
+                raise ValueError(f"behaviour.{name}: expected true/false per SV, got {values!r}")
+        else:
+            _check_numbers(f"behaviour.{name}", values)
+        fields[name] = values
+    return Behaviour(**fields)
+
+
+def _validated_behaviour(behaviour, n: int) -> Behaviour:
+    """behaviour as a Behaviour of jnp arrays, each (n,); ValueError naming a bad field."""
+    if not isinstance(behaviour, Behaviour):
+        raise ValueError(f"behaviour must be a sim.Behaviour, got {type(behaviour).__name__}")
+    fields = {}
+    for name, value in behaviour._asdict().items():
+        array = np.asarray(value, bool if name in _FLAG_FIELDS else np.float64)
+        if array.shape != (n,):
+            raise ValueError(f"behaviour.{name} must have shape ({n},), one entry per SV, got {array.shape}")
+        if name not in _FLAG_FIELDS:
+            bad = np.isnan(array) if name in _TIME_FIELDS else ~np.isfinite(array)
+            if np.any(bad) or np.any(array < 0):
+                raise ValueError(f"behaviour.{name} must be {'>= 0 or inf' if name in _TIME_FIELDS else 'finite and >= 0'}, "
+                                 f"got {array.tolist()}")
+        fields[name] = jnp.asarray(array)
+    return Behaviour(**fields)
 
 
 def _validate(ego: np.ndarray, svs: np.ndarray, v_des: np.ndarray) -> None:
@@ -201,13 +263,13 @@ def _validate(ego: np.ndarray, svs: np.ndarray, v_des: np.ndarray) -> None:
 
 # ---------------------------------------------------------------------- pytree
 def _flatten_with_keys(scn: Scenario):
-    children = tuple((jax.tree_util.GetAttrKey(name), getattr(scn, name)) for name in _ARRAY_FIELDS)
+    children = tuple((jax.tree_util.GetAttrKey(name), getattr(scn, name)) for name in _CHILDREN)
     return children, (scn.duration, scn.dt)
 
 
 def _unflatten(aux, children) -> Scenario:
     scn = object.__new__(Scenario)               # no validation: leaves may be anything
-    for name, value in zip(_ARRAY_FIELDS, children):
+    for name, value in zip(_CHILDREN, children):
         object.__setattr__(scn, name, value)
     for name, value in zip(_STATIC_FIELDS, aux):
         object.__setattr__(scn, name, value)
@@ -216,7 +278,7 @@ def _unflatten(aux, children) -> Scenario:
 
 jax.tree_util.register_pytree_with_keys(
     Scenario, _flatten_with_keys, _unflatten,
-    flatten_func=lambda scn: (tuple(getattr(scn, n) for n in _ARRAY_FIELDS), (scn.duration, scn.dt)))
+    flatten_func=lambda scn: (tuple(getattr(scn, n) for n in _CHILDREN), (scn.duration, scn.dt)))
 
 
 # ---------------------------------------------------------------------- helpers
@@ -236,7 +298,7 @@ def paper_scenario() -> Scenario:
 
 def stack_scenarios(scenarios: Sequence[Scenario]) -> Scenario:
     """Scenarios with the same number of SVs, duration and dt stacked along a new leading
-    axis (ego (B, 5), svs (B, n, 4), sv_v_des (B, n)), for `jax.vmap`."""
+    axis (ego (B, 5), svs (B, n, 4), sv_v_des (B, n), behaviour fields (B, n)), for `jax.vmap`."""
     scenarios = list(scenarios)
     if not scenarios:
         raise ValueError("stack_scenarios needs at least one scenario")

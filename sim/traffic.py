@@ -68,15 +68,18 @@ def idm_acceleration(v, v_des, gap, dv, params: IDMParams = IDMParams()):
     return jnp.clip(a, -p.accel_clip, p.accel_clip)
 
 
-def find_leaders(svs, ego, params: IDMParams = IDMParams()):
+def find_leaders(svs, ego, params: IDMParams = IDMParams(), lane_y=None):
     """Gap to and speed of each SV's leader.
 
-    svs: (n, 4) [ox, oy, vx, vy]; ego: (5,) [px, py, theta, v, omega].
+    svs: (n, 4) [ox, oy, vx, vy]; ego: (5,) [px, py, theta, v, omega]; lane_y: optional
+    (n,) a second lateral position per SV (m: the target lane of a lane change; default oy).
+    An SV occupies, and looks for its leader in, the lanes of both oy and lane_y.
     Returns gap (n,) bumper-to-bumper gap in m (leader centre x - own centre x - length),
     inf without a leader; leader_speed (n,) the leader's speed along x in m/s (the SV's own
     vx without a leader, so that dv = 0).
-    The candidates of SV i are the other SVs j with |oy_j - oy_i| <= lane_half_width and
-    ox_j > ox_i, and the EV when |py - oy_i| <= ego_lateral and px > ox_i.
+    The candidates of SV i are the other SVs j with |oy_j - oy_i| <= lane_half_width (or
+    the same with lane_y in place of either oy) and ox_j > ox_i, and the EV when
+    |py - oy_i| <= ego_lateral (or |py - lane_y_i| <= ego_lateral) and px > ox_i.
     """
     n = svs.shape[0]
     ox, oy, vx = svs[:, 0], svs[:, 1], svs[:, 2]
@@ -88,6 +91,10 @@ def find_leaders(svs, ego, params: IDMParams = IDMParams()):
                                jnp.array([params.ego_lateral])])
     ahead = cx[None, :] - ox[:, None]                                # (n, n+1) centre offset
     same_lane = jnp.abs(cy[None, :] - oy[:, None]) <= lateral[None, :]
+    if lane_y is not None:
+        cy_target = jnp.concatenate([lane_y, ego[1:2]])
+        for a, b in ((cy, lane_y), (cy_target, oy), (cy_target, lane_y)):
+            same_lane |= jnp.abs(a[None, :] - b[:, None]) <= lateral[None, :]
     not_self = ~jnp.eye(n, n + 1, dtype=bool)
     candidate = same_lane & (ahead > 0) & not_self
     distance = jnp.where(candidate, ahead, jnp.inf)

@@ -156,7 +156,8 @@ def test_json_refuses_a_batch(tmp_path):
 def test_pytree_leaves_and_static_fields():
     scn = make()
     leaves, treedef = jax.tree.flatten(scn)
-    assert [leaf.shape for leaf in leaves] == [(5,), (2, 4), (2,)]
+    # ego, svs, sv_v_des, then the seven per-SV behaviour fields
+    assert [leaf.shape for leaf in leaves] == [(5,), (2, 4), (2,)] + [(2,)] * 7
     # duration and dt are static: a jitted function sees them as Python numbers
     steps = jax.jit(lambda s: jnp.zeros(s.n_steps))(scn)
     assert steps.shape == (50,)
@@ -164,7 +165,7 @@ def test_pytree_leaves_and_static_fields():
     assert isinstance(shifted, Scenario) and shifted.duration == 5.0
     np.testing.assert_allclose(np.asarray(shifted.ego), np.asarray(EGO) + 1.0)
     # unflattening never validates: leaves of any shape are fine
-    odd = jax.tree.unflatten(treedef, [jnp.zeros(3), jnp.zeros(1), jnp.zeros(7)])
+    odd = jax.tree.unflatten(treedef, [jnp.zeros(3), jnp.zeros(1), jnp.zeros(7)] + [jnp.zeros(2)] * 7)
     assert odd.svs.shape == (1,)
 
 

@@ -1,0 +1,225 @@
+"""Multi-modal SV behaviour beyond the paper: braking, speed changes, lane changes, cut-ins.
+
+Every SV follows the IDM of `traffic.py` along x. On top of it, per SV (`Behaviour`):
+
+- sudden braking: from `brake_time` for `brake_duration` seconds the SV decelerates at
+  least at `brake_decel` (a = min(a_IDM, -brake_decel));
+- a speed change: from `speed_change_time` on, its desired speed is `v_des_new`;
+- lane changes (`lane_changes`): a MOBIL-like rule (Kesting, Treiber, Helbing 2007) without
+  the old follower's term. The SV moves to an adjacent lane when
+      incentive   a~_self - a_self + politeness (a~_follower - a_follower) > gain_threshold,
+      safety      a~_follower >= -b_safe,  and both new gaps >= s0,
+  where a~ are IDM accelerations after the change (the new leader and new follower in the
+  target lane; the EV counts as a vehicle, its own speed as its desired speed);
+- a cut-in (`cut_in`): once per episode, when the SV drives ahead of the EV in an adjacent
+  lane with a bumper gap in `cut_in_gap` and nobody in between, it moves into the EV's lane
+  whatever the incentive and whatever the EV must brake (only its own safety counts: a gap
+  >= s0 to its new leader and a~_self >= -b_safe).
+
+A lane change is a lateral motion, not a teleport: oy follows the quintic
+y_from + (y_to - y_from) s(tau), s = 10 tau^3 - 15 tau^4 + 6 tau^5, tau = (t - t0) / T,
+and vy is its derivative, so the planner's constant-velocity prediction sees the lateral
+speed (and is wrong when it stops). During a change an SV occupies both its current and its
+target lane: it follows the nearer leader of the two, vehicles of both lanes follow it, and
+others deciding to change see it in both. Two SVs that would start into the same lane side
+by side in the same step do not: only the lower index goes. The next decision waits
+`cooldown` seconds after a change ends. With `Behaviour.idm_only(n)` (every mode off) `step` is exactly
+`traffic.traffic_step`: the paper's traffic is one setting of this model.
+
+All functions are branch-free JAX (jit, vmap over scenarios).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .traffic import IDMParams, find_leaders, idm_acceleration
+
+LANES = (-10.0, -6.0, -2.0)   # m, lane centre lines (SPEC §1)
+
+
+class Behaviour(NamedTuple):
+    """Per-SV behaviour modes, each (n,) (a batch of scenarios adds a leading axis).
+
+    brake_time (s, inf: never), brake_duration (s), brake_decel (m/s^2, > 0);
+    speed_change_time (s, inf: never), v_des_new (m/s);
+    lane_changes (bool) MOBIL lane changes allowed; cut_in (bool) cuts in front of the EV once.
+    """
+
+    brake_time: jax.Array
+    brake_duration: jax.Array
+    brake_decel: jax.Array
+    speed_change_time: jax.Array
+    v_des_new: jax.Array
+    lane_changes: jax.Array
+    cut_in: jax.Array
+
+    @classmethod
+    def idm_only(cls, n: int, v_des=None) -> "Behaviour":
+        """Every mode off for n SVs: the paper's IDM-only traffic."""
+        inf, zero = jnp.full((n,), jnp.inf), jnp.zeros((n,))
+        off = jnp.zeros((n,), bool)
+        return cls(inf, zero, zero, inf, zero if v_des is None else jnp.asarray(v_des, float), off, off)
+
+
+@dataclasses.dataclass(frozen=True)
+class BehaviourParams:
+    """Static parameters of lane changes (hashable: a jit static argument).
+
+    idm               the IDM along x.
+    lanes             lane centre lines (m); an SV changes only between adjacent ones.
+    change_duration   T of the lateral quintic (s).
+    politeness        MOBIL politeness factor p.
+    gain_threshold    MOBIL incentive threshold (m/s^2).
+    b_safe            MOBIL safety limit on the deceleration of the new follower and of the
+                      changing SV itself (m/s^2; below the IDM's clip, else it never binds).
+    cooldown          wait after a change before the next decision (s).
+    cut_in_gap        (min, max) bumper gap ahead of the EV (m) at which a cut-in starts.
+    """
+
+    idm: IDMParams = IDMParams()
+    lanes: tuple = LANES
+    change_duration: float = 3.0
+    politeness: float = 0.3
+    gain_threshold: float = 0.2
+    b_safe: float = 2.0
+    cooldown: float = 4.0
+    cut_in_gap: tuple = (0.5, 10.0)
+
+
+class TrafficState(NamedTuple):
+    """What the traffic carries between steps: svs (n, 4) [ox, oy, vx, vy]; per SV (n,):
+    lane_from, lane_to (m) of the last or current lane change, change_start (s, -inf: none
+    yet), cut_in_done (bool)."""
+
+    svs: jax.Array
+    lane_from: jax.Array
+    lane_to: jax.Array
+    change_start: jax.Array
+    cut_in_done: jax.Array
+
+    @classmethod
+    def initial(cls, svs) -> "TrafficState":
+        svs = jnp.asarray(svs, float)
+        n = svs.shape[0]
+        return cls(svs, svs[:, 1], svs[:, 1], jnp.full((n,), -jnp.inf), jnp.zeros((n,), bool))
+
+
+def _quintic(tau):
+    """Position s(tau) and rate ds/dtau of the lateral profile; tau clipped to [0, 1]."""
+    tau = jnp.clip(tau, 0.0, 1.0)
+    return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2), 30.0 * tau ** 2 * (1.0 - tau) ** 2
+
+
+def _neighbours(x, y_lane, cx, cy, cy_target, cv, exclude, half_width):
+    """Nearest vehicle ahead of and behind position x in the lane centred at y_lane.
+
+    x, y_lane: (n, k) query points; cx, cy, cy_target, cv (c,) candidate vehicles (a vehicle
+    is in the lanes of both cy and cy_target); exclude (n, c) bool.
+    Returns gap_ahead, v_ahead, gap_behind (centre distances, inf if none), index_behind
+    (n, k); v_ahead is 0 without a leader (unused then).
+    """
+    in_lane = ((jnp.abs(cy - y_lane[..., None]) <= half_width)
+               | (jnp.abs(cy_target - y_lane[..., None]) <= half_width)) & ~exclude[:, None, :]
+    offset = cx - x[..., None]                                           # (n, k, c)
+    ahead = jnp.where(in_lane & (offset > 0), offset, jnp.inf)
+    behind = jnp.where(in_lane & (offset <= 0), -offset, jnp.inf)
+    lead, follow = jnp.argmin(ahead, -1), jnp.argmin(behind, -1)
+    return jnp.min(ahead, -1), cv[lead], jnp.min(behind, -1), follow
+
+
+def _lane_decisions(state: TrafficState, v_des, behaviour: Behaviour, ego, t, p: BehaviourParams):
+    """Per SV: whether a lane change starts now and its target lane centre (n,)."""
+    svs = state.svs
+    n = svs.shape[0]
+    lanes = jnp.asarray(p.lanes)
+    ox, oy, vx = svs[:, 0], svs[:, 1], svs[:, 2]
+    lane = jnp.argmin(jnp.abs(oy[:, None] - lanes), axis=1)                # (n,)
+    side = jnp.array([-1, 1])
+    target = lane[:, None] + side                                           # (n, 2) right, left
+    exists = (target >= 0) & (target < lanes.size)
+    y_target = lanes[jnp.clip(target, 0, lanes.size - 1)]
+    # every vehicle: the SVs and the EV (speed along x); the EV's desired speed is its speed
+    ego_vx = ego[3] * jnp.cos(ego[2])
+    cx, cy = jnp.concatenate([ox, ego[:1]]), jnp.concatenate([oy, ego[1:2]])
+    cv = jnp.concatenate([vx, ego_vx[None]])
+    c_vdes = jnp.concatenate([v_des, ego_vx[None]])
+    changing = t < state.change_start + p.change_duration
+    own_target = jnp.where(changing, state.lane_to, oy)
+    cy_target = jnp.concatenate([own_target, ego[1:2]])
+    exclude = jnp.eye(n, n + 1, dtype=bool)
+    L, idm = p.idm.length, p.idm
+    gap_lead, v_lead, gap_follow, follower = _neighbours(
+        jnp.broadcast_to(ox[:, None], (n, 2)), y_target, cx, cy, cy_target, cv, exclude,
+        idm.lane_half_width)
+    gap_now, v_lead_now = find_leaders(svs, ego, idm, own_target)
+    a_self = idm_acceleration(vx, v_des, gap_now, vx - v_lead_now, idm)
+    a_self_new = idm_acceleration(vx[:, None], v_des[:, None], gap_lead - L, vx[:, None] - v_lead, idm)
+    v_f, vdes_f = cv[follower], c_vdes[follower]
+    has_follower = jnp.isfinite(gap_follow)
+    # the new follower before (behind the new leader) and after (behind this SV) the change
+    a_f = idm_acceleration(v_f, vdes_f, gap_follow + gap_lead - L, v_f - v_lead, idm)
+    a_f_new = idm_acceleration(v_f, vdes_f, gap_follow - L, v_f - vx[:, None], idm)
+    a_f, a_f_new = jnp.where(has_follower, a_f, 0.0), jnp.where(has_follower, a_f_new, 0.0)
+    incentive = a_self_new - a_self[:, None] + p.politeness * (a_f_new - a_f)
+    room = (gap_lead - L >= idm.s0) & (gap_follow - L >= idm.s0)
+    safe = (a_f_new >= -p.b_safe) & (a_self_new >= -p.b_safe)
+    mobil = exists & room & safe & (incentive > p.gain_threshold)
+    mobil &= behaviour.lane_changes[:, None]
+    best = jnp.argmax(jnp.where(mobil, incentive, -jnp.inf), axis=1)
+    # cut-in: the EV in an adjacent lane, this SV ahead of it within the gap window and
+    # nobody in between (its new follower is the EV)
+    ego_lane = jnp.argmin(jnp.abs(ego[1] - lanes))
+    bumper_gap = ox - ego[0] - L
+    to_ego = ((target == ego_lane) & exists & (follower == n) & (gap_lead - L >= idm.s0)
+              & (a_self_new >= -p.b_safe))                                  # (n, 2)
+    cut_in = (behaviour.cut_in & ~state.cut_in_done & jnp.any(to_ego, axis=1)
+              & (bumper_gap >= p.cut_in_gap[0]) & (bumper_gap <= p.cut_in_gap[1]))
+    direction = jnp.where(cut_in, jnp.argmax(to_ego, axis=1), best)
+    free = t >= state.change_start + p.change_duration + p.cooldown
+    start = free & (cut_in | jnp.any(mobil, axis=1))
+    y_new = y_target[jnp.arange(n), direction]
+    # two SVs starting into the same lane within a car length plus the safety gaps of
+    # each other: only the first (lowest index) goes
+    near = jnp.abs(ox[:, None] - ox[None, :]) < 2.0 * (L + idm.s0)
+    conflict = start[None, :] & (y_new[:, None] == y_new[None, :]) & near & jnp.tri(n, k=-1, dtype=bool)
+    start &= ~jnp.any(conflict, axis=1)
+    return start, cut_in & start, y_new
+
+
+def step(state: TrafficState, v_des0, behaviour: Behaviour, ego, t, dt: float,
+         params: BehaviourParams = BehaviourParams()) -> TrafficState:
+    """One step of dt seconds at time t (s) for every SV; ego (5,) the EV at time t.
+
+    Along x: explicit Euler of the IDM (with braking and speed changes); across: a lane
+    change that starts now or is under way follows the quintic (module docstring).
+    """
+    svs = state.svs
+    idm = params.idm
+    v_des = jnp.where(t >= behaviour.speed_change_time, behaviour.v_des_new, v_des0)
+    start, cut_in, y_new = _lane_decisions(state, v_des, behaviour, ego, t, params)
+    state = state._replace(
+        lane_from=jnp.where(start, svs[:, 1], state.lane_from),
+        lane_to=jnp.where(start, y_new, state.lane_to),
+        change_start=jnp.where(start, t, state.change_start),
+        cut_in_done=state.cut_in_done | cut_in)
+    changing = t < state.change_start + params.change_duration
+    # longitudinal: the nearer leader of the current and (while changing) the target lane
+    vx = svs[:, 2]
+    gap, leader_speed = find_leaders(svs, ego, idm, jnp.where(changing, state.lane_to, svs[:, 1]))
+    a = idm_acceleration(vx, v_des, gap, vx - leader_speed, idm)
+    braking = (t >= behaviour.brake_time) & (t < behaviour.brake_time + behaviour.brake_duration)
+    a = jnp.where(braking, jnp.minimum(a, -behaviour.brake_decel), a)
+    ox_next = svs[:, 0] + dt * vx
+    vx_next = jnp.maximum(vx + dt * a, 0.0)
+    # lateral: the quintic at t + dt (positions and rates), or straight on when not changing
+    T = params.change_duration
+    s, ds = _quintic((t + dt - state.change_start) / T)      # ds = 0 once the change ends
+    lateral = state.lane_to - state.lane_from
+    oy_next = jnp.where(changing, state.lane_from + lateral * s, svs[:, 1] + dt * svs[:, 3])
+    vy_next = jnp.where(changing, lateral * ds / T, svs[:, 3])
+    return state._replace(svs=jnp.stack([ox_next, oy_next, vx_next, vy_next], axis=1))
