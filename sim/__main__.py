@@ -1,4 +1,5 @@
-"""`python -m sim`: the paper's experiment in closed loop, Table II, plots and Rerun logs."""
+"""`python -m sim`: the paper's experiment in closed loop, Table II, plots and Rerun logs.
+`python -m sim batch ...`: many random scenarios with statistics (`sim/batch_cli.py`)."""
 
 from __future__ import annotations
 
@@ -25,7 +26,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(
         prog="python -m sim",
         description="Run the paper's congested three-lane scenario (or a scenario file) in closed "
-                    "loop with the PTO1/PTO3/PTO6 planners and print Table II beside the paper's.")
+                    "loop with the PTO1/PTO3/PTO6 planners and print Table II beside the paper's. "
+                    "`python -m sim batch --help`: many random scenarios with statistics.")
     parser.add_argument("--planner", choices=PLANNERS + ("all",), default="all",
                         help="which candidate set to run (default: all three)")
     parser.add_argument("--preset", choices=("default", "paper"), default="default",
@@ -51,6 +53,10 @@ def load_scenario(args) -> Scenario:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["batch"]:
+        from .batch_cli import main as batch_main
+        return batch_main(argv[1:])
     args = parse_args(argv)
     try:
         scenario = load_scenario(args)

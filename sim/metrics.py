@@ -19,7 +19,6 @@ states after each step, x_1..x_K (with the SVs at the same times).
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import NamedTuple
 
@@ -32,6 +31,8 @@ from jaxpto.perception import perceive
 
 from .geometry import footprints_overlap
 
+METRIC_NAMES = ("e_mean", "e_max", "S_min", "d_min", "collisions", "P_safe", "A_mean", "T_solve_ms",
+                "L_long", "P_LC", "contacts", "ev_at_fault", "no_safe")
 SWITCH_BACK_WINDOW = 2.0   # s: returning to a lane left less than this long ago is a switch back
 _SAME_LANE_TOL = 1e-6      # m: lateral goals closer than this are the same lane
 
@@ -43,38 +44,32 @@ class _Ellipse(NamedTuple):
     ell_b: jax.Array
 
 
-@jax.jit
-def _collision_steps(ego, svs):
-    """ego (K+1, 5), svs (K+1, n, 4) -> (K,) bool: footprints overlap after step k."""
-    return jnp.any(jax.vmap(footprints_overlap)(ego[1:], svs[1:]), axis=-1)
+def _overlaps(ego, svs):
+    """ego (K+1, 5), svs (K+1, n, 4) -> (K, n) bool: footprints overlap after step k."""
+    return jax.vmap(footprints_overlap)(ego[1:], svs[1:])
 
 
-@functools.partial(jax.jit, static_argnames="n_perceived")
-def _trajectory_metrics(ego, inputs, svs, v_goal, ellipse, n_perceived: int):
-    """The per-episode reductions as 0-d arrays (see `episode_metrics`)."""
-    speed_error = jnp.abs(ego[:, 3] - v_goal)                                  # (K+1,)
-    after = ego[1:], svs[1:]                                                   # x_1..x_K
-
-    def barrier_min(x, sv):                 # min h over the perceived SVs; inf if none
-        perceived, mask, _ = perceive(x, sv, n_perceived)
-        return jnp.min(jnp.where(mask, barrier(x, perceived, ellipse), jnp.inf), initial=jnp.inf)
-
-    def distance_min(x, sv):                # min centre distance to any SV; inf if none
-        return jnp.min(jnp.hypot(sv[:, 0] - x[0], sv[:, 1] - x[1]), initial=jnp.inf)
-
-    return dict(
-        e_mean=jnp.mean(speed_error), e_max=jnp.max(speed_error),
-        A_mean=jnp.mean(jnp.abs(inputs[:, 0])) if inputs.shape[0] else jnp.nan,
-        S_min=jnp.min(jax.vmap(barrier_min)(*after), initial=jnp.inf),
-        d_min=jnp.min(jax.vmap(distance_min)(*after), initial=jnp.inf),
-        collisions=jnp.sum(_collision_steps(ego, svs)),
-        L_long=ego[-1, 0] - ego[0, 0])
+_collision_steps = jax.jit(lambda ego, svs: jnp.any(_overlaps(ego, svs), axis=-1))
 
 
 def collision_steps(log) -> np.ndarray:
     """(K,) bool: entry k-1 says whether the EV footprint overlaps any SV footprint at
     x_k (k = 1..K)."""
     return np.asarray(_collision_steps(jnp.asarray(log.ego), jnp.asarray(log.svs)))
+
+
+def _switch_back_mask(y_goal, dt: float, window: float = SWITCH_BACK_WINDOW):
+    """(K,) bool, traceable: see `switch_backs`. Looks back over the window's lags."""
+    y = jnp.asarray(y_goal, float).reshape(-1)
+    K = y.shape[0]
+    switch = jnp.concatenate([jnp.zeros(1, bool), jnp.abs(jnp.diff(y)) > _SAME_LANE_TOL])
+    left = jnp.concatenate([y[:1], y[:-1]])          # at a switch k: the lane left, y[k-1]
+    back = jnp.zeros(K, bool)
+    max_lag = max(math.ceil((window - 1e-9) / dt) - 1, 0)   # lags d with d dt < window
+    for d in range(1, min(max_lag, K - 1) + 1):
+        earlier = switch[:-d] & (jnp.abs(y[d:] - left[:-d]) <= _SAME_LANE_TOL)   # switch j = k - d
+        back = back.at[d:].set(back[d:] | earlier)
+    return switch & back
 
 
 def switch_backs(y_goal, dt: float, window: float = SWITCH_BACK_WINDOW) -> np.ndarray:
@@ -85,16 +80,49 @@ def switch_backs(y_goal, dt: float, window: float = SWITCH_BACK_WINDOW) -> np.nd
     switch at step j leaves lane y_goal[j-1]. Decision k is a switch back if it is a switch
     and y_goal[k] equals the lane left at some switch j < k with (k - j) dt < window.
     """
-    y = np.asarray(y_goal, dtype=float).reshape(-1)
-    switch = np.zeros(y.shape, bool)
-    switch[1:] = np.abs(np.diff(y)) > _SAME_LANE_TOL
-    back = np.zeros(y.shape, bool)
-    left = []                                          # (step j, lane left at j)
-    for k in np.flatnonzero(switch):
-        recent = [lane for j, lane in left if (k - j) * dt < window - 1e-9]
-        back[k] = any(abs(y[k] - lane) <= _SAME_LANE_TOL for lane in recent)
-        left.append((k, y[k - 1]))
-    return back
+    return np.asarray(_switch_back_mask(np.asarray(y_goal, float), float(dt), window))
+
+
+def trajectory_metrics(ego, inputs, svs, admissible, y_goal, v_goal, ell_a, ell_b,
+                       n_perceived: int, dt: float) -> dict:
+    """Every metric of one episode as 0-d arrays; pure and traceable (the batch runner
+    evaluates it inside the compiled episode). Shapes and meanings as in `episode_metrics`
+    (admissible (K, B), y_goal (K,)); T_solve is not here (it is measured from Python).
+
+    Contacts: a contact with SV j begins at step k when the footprints overlap at x_k but
+    not at x_{k-1}; the EV is at fault for it when the SV's centre is ahead of the EV's
+    (ox > px) at that step. `contacts` and `ev_at_fault` count them.
+    """
+    speed_error = jnp.abs(ego[:, 3] - v_goal)                                  # (K+1,)
+    after = ego[1:], svs[1:]                                                   # x_1..x_K
+    ellipse = _Ellipse(jnp.asarray(ell_a), jnp.asarray(ell_b))
+
+    def barrier_min(x, sv):                 # min h over the perceived SVs; inf if none
+        perceived, mask, _ = perceive(x, sv, n_perceived)
+        return jnp.min(jnp.where(mask, barrier(x, perceived, ellipse), jnp.inf), initial=jnp.inf)
+
+    def distance_min(x, sv):                # min centre distance to any SV; inf if none
+        return jnp.min(jnp.hypot(sv[:, 0] - x[0], sv[:, 1] - x[1]), initial=jnp.inf)
+
+    overlap = _overlaps(ego, svs)                                              # (K, n)
+    begins = overlap & ~jnp.concatenate([jnp.zeros_like(overlap[:1]), overlap[:-1]])
+    ahead = svs[1:, :, 0] > ego[1:, None, 0]
+    K = inputs.shape[0]
+    percent = (lambda mask: 100.0 * jnp.mean(mask.astype(float))) if K else (lambda mask: jnp.nan)
+    return dict(
+        e_mean=jnp.mean(speed_error), e_max=jnp.max(speed_error),
+        A_mean=jnp.mean(jnp.abs(inputs[:, 0])) if K else jnp.nan,
+        S_min=jnp.min(jax.vmap(barrier_min)(*after), initial=jnp.inf),
+        d_min=jnp.min(jax.vmap(distance_min)(*after), initial=jnp.inf),
+        collisions=jnp.sum(jnp.any(overlap, axis=-1)),
+        contacts=jnp.sum(begins), ev_at_fault=jnp.sum(begins & ahead),
+        P_safe=percent(jnp.all(admissible, axis=-1)),
+        no_safe=percent(~jnp.any(admissible, axis=-1)),
+        L_long=ego[-1, 0] - ego[0, 0],
+        P_LC=percent(~_switch_back_mask(y_goal, dt)))
+
+
+_trajectory_metrics = jax.jit(trajectory_metrics, static_argnames=("n_perceived", "dt"))
 
 
 def episode_metrics(log) -> dict:
@@ -110,29 +138,21 @@ def episode_metrics(log) -> dict:
     T_solve_ms      mean solve time (ms); nan if the log has none
     L_long          px_K - px_0 (m)
     P_LC            % of the K decisions that are not a switch back (`switch_backs`)
+    contacts        number of contacts (overlaps that begin) with any SV (int)
+    ev_at_fault     contacts that began with the SV ahead of the EV (int)
+    no_safe         % of steps at which no candidate is admissible (the fallback is used)
     """
     ego, inputs, svs = (jnp.asarray(getattr(log, name), dtype=float)
                         for name in ("ego", "inputs", "svs"))
-    ellipse = _Ellipse(jnp.asarray(float(log.ell_a)), jnp.asarray(float(log.ell_b)))
-    reduced = _trajectory_metrics(ego, inputs, svs, jnp.asarray(float(log.v_goal)), ellipse,
-                                  n_perceived=int(log.n_perceived))
-    admissible = np.asarray(log.admissible, dtype=bool)
-    n_decisions = int(np.size(log.y_goal))
+    reduced = _trajectory_metrics(
+        ego, inputs, svs, jnp.asarray(log.admissible, bool).reshape(inputs.shape[0], -1),
+        jnp.asarray(log.y_goal, float), float(log.v_goal), float(log.ell_a), float(log.ell_b),
+        n_perceived=int(log.n_perceived), dt=float(log.dt))
     solve_times = getattr(log, "solve_times", None)
     solve_times = None if solve_times is None else np.asarray(solve_times, dtype=float)
-    metrics = {
-        "e_mean": float(reduced["e_mean"]),
-        "e_max": float(reduced["e_max"]),
-        "S_min": float(reduced["S_min"]),
-        "d_min": float(reduced["d_min"]),
-        "collisions": int(reduced["collisions"]),
-        "P_safe": (100.0 * float(np.mean(np.all(admissible, axis=-1)))
-                   if admissible.shape[0] else math.nan),
-        "A_mean": float(reduced["A_mean"]),
-        "T_solve_ms": (1000.0 * float(np.mean(solve_times))
-                       if solve_times is not None and solve_times.size else math.nan),
-        "L_long": float(reduced["L_long"]),
-        "P_LC": (100.0 * (1.0 - float(np.mean(switch_backs(log.y_goal, float(log.dt)))))
-                 if n_decisions else math.nan),
-    }
-    return metrics
+    metrics = {name: float(value) for name, value in reduced.items()}
+    for name in ("collisions", "contacts", "ev_at_fault"):
+        metrics[name] = int(metrics[name])
+    metrics["T_solve_ms"] = (1000.0 * float(np.mean(solve_times))
+                             if solve_times is not None and solve_times.size else math.nan)
+    return {name: metrics[name] for name in METRIC_NAMES}

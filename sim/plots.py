@@ -9,6 +9,10 @@
   blue: not) footprints and every candidate's planned path (chosen red, admissible grey,
   inadmissible faint), at four times (t = 0, 5, 10, 15 s for a 20 s episode).
 
+`write_batch_figures(episodes, out_dir)` writes, for {(planner, traffic setting): per-episode
+metrics of `run_batch`}, `batch_<setting>.png`: per metric of `sim.stats.DISTRIBUTIONS`,
+the histogram of every planner (`python -m sim batch --plot DIR`).
+
 matplotlib is optional: it is imported when a figure is drawn (Agg canvas, no display,
 the global pyplot backend untouched).
 """
@@ -178,4 +182,32 @@ def write_figures(logs: EpisodeLog | Mapping[str, EpisodeLog], out_dir) -> list[
         paths.append(solve_time_figure(timed, out / "solve_time.png"))
     for name, log in logs.items():
         paths.append(snapshots_figure(log, name, out / f"snapshots_{name}.png"))
+    return paths
+
+
+def write_batch_figures(episodes: Mapping, out_dir) -> list[Path]:
+    """Histograms of the per-episode metrics, one figure per traffic setting (module
+    docstring). episodes: {(planner, setting): {metric: (n,) array}}. Returns the paths."""
+    from .stats import DISTRIBUTIONS
+
+    if not isinstance(episodes, Mapping) or not episodes:
+        raise ValueError("episodes must be a non-empty dict {(planner, setting): metrics}")
+    _figure()
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for setting in dict.fromkeys(setting for _, setting in episodes):
+        runs = {planner: m for (planner, s), m in episodes.items() if s == setting}
+        fig = _figure(figsize=(3.2 * len(DISTRIBUTIONS), 3.0), layout="constrained")
+        for ax, metric in zip(fig.subplots(1, len(DISTRIBUTIONS)), DISTRIBUTIONS):
+            values = {p: np.asarray(m[metric], float) for p, m in runs.items()}
+            finite = np.concatenate([v[np.isfinite(v)] for v in values.values()])
+            bins = np.linspace(finite.min(), finite.max(), 31) if finite.size and np.ptp(finite) > 0 else 10
+            for planner, v in values.items():
+                ax.hist(v[np.isfinite(v)], bins=bins, histtype="step", label=planner.upper())
+            ax.set_xlabel(metric)
+        fig.axes[0].set_ylabel("episodes")
+        fig.axes[0].legend()
+        fig.suptitle(f"{len(next(iter(values.values())))} random scenarios, traffic '{setting}'")
+        paths.append(_save(fig, out / f"batch_{setting}.png"))
     return paths

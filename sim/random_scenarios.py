@@ -31,7 +31,9 @@ class TrafficSettings:
     n_svs            number of SVs per scenario.
     duration         episode length (s).
     ev_speed         the EV's initial speed (m/s).
-    ev_gap           bumper gap from the EV to the first SV ahead in its lane (m).
+    ev_gap           bumper gap from the EV to the first SV ahead in its lane (m), on top of
+                     (v_EV - v_SV)^2 / (2 ev_brake), so that no collision is unavoidable.
+    ev_brake         the EV's braking capability assumed for that (m/s^2; the planner's a_min).
     sv_speed         SV initial speeds (m/s).
     v_des_spread     desired speed = initial speed + uniform(-spread, spread), >= 0 (m/s).
     headway          bumper gap between consecutive SVs of a lane = s0 + headway * max SV speed
@@ -46,7 +48,8 @@ class TrafficSettings:
     n_svs: int = 12
     duration: float = 20.0
     ev_speed: tuple = (10.0, 15.0)
-    ev_gap: tuple = (10.0, 30.0)
+    ev_gap: tuple = (5.0, 25.0)
+    ev_brake: float = 1.5
     sv_speed: tuple = (6.0, 12.0)
     v_des_spread: float = 1.5
     headway: tuple = (0.5, 2.0)
@@ -74,22 +77,27 @@ def _uniform(key, shape, bounds):
 def _sample(key, s: TrafficSettings) -> Scenario:
     """One random scenario (traced: built from tracers, it is not validated here)."""
     n, lanes = s.n_svs, jnp.asarray(LANES)
-    k = iter(jax.random.split(key, 20))
+    k = iter(jax.random.split(key, 20))   # more than enough draws
     ev_lane = jax.random.randint(next(k), (), 0, lanes.size)
     lane = jax.random.randint(next(k), (n,), 0, lanes.size)
     gap = IDMParams().s0 + _uniform(next(k), (n,), s.headway) * s.sv_speed[1]
     step = LENGTH + gap                                              # centre-to-centre spacing
-    # queue starts: ahead of the EV in its lane, behind it in the others
-    start = jnp.where(jnp.arange(lanes.size) == ev_lane, LENGTH + _uniform(next(k), (), s.ev_gap),
+    vx = _uniform(next(k), (n,), s.sv_speed)
+    ev_speed = _uniform(next(k), (), s.ev_speed)
+    # queue starts: ahead of the EV in its lane (beyond the gap the EV needs to slow down
+    # to the first SV's speed), behind it in the others
+    mine = lane == ev_lane
+    first_speed = jnp.sum(jnp.where(mine & (jnp.cumsum(mine) == 1), vx, 0.0))   # 0 if none
+    closing = jnp.where(jnp.any(mine), jnp.maximum(ev_speed - first_speed, 0.0), 0.0)
+    ev_start = LENGTH + _uniform(next(k), (), s.ev_gap) + closing ** 2 / (2.0 * s.ev_brake)
+    start = jnp.where(jnp.arange(lanes.size) == ev_lane, ev_start,
                       _uniform(next(k), (lanes.size,), s.rear_start))
     in_lane = lane[:, None] == jnp.arange(lanes.size)               # (n, lanes)
     before = jnp.cumsum(jnp.where(in_lane, step[:, None], 0.0), axis=0) - jnp.where(in_lane, step[:, None], 0.0)
     ox = start[lane] + jnp.sum(jnp.where(in_lane, before, 0.0), axis=1)
-    vx = _uniform(next(k), (n,), s.sv_speed)
     v_des = jnp.maximum(vx + _uniform(next(k), (n,), (-s.v_des_spread, s.v_des_spread)), 0.0)
     svs = jnp.stack([ox, lanes[lane], vx, jnp.zeros(n)], axis=1)
-    ego = jnp.array([0.0, 0.0, 0.0, 0.0, 0.0]).at[1].set(lanes[ev_lane]).at[3].set(
-        _uniform(next(k), (), s.ev_speed))
+    ego = jnp.array([0.0, 0.0, 0.0, 0.0, 0.0]).at[1].set(lanes[ev_lane]).at[3].set(ev_speed)
     has = {mode: jax.random.bernoulli(next(k), getattr(s, mode), (n,))
            for mode in ("brake", "speed_change", "lane_change", "cut_in")}
     behaviour = Behaviour(

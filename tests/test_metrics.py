@@ -59,7 +59,8 @@ def make_log(K=10, speed=15.0, svs=None, **fields):
 
 
 KEYS = {"e_mean", "e_max", "S_min", "d_min", "collisions", "P_safe", "A_mean", "T_solve_ms",
-        "L_long", "P_LC"}
+        "L_long", "P_LC", "contacts", "ev_at_fault", "no_safe"}
+COUNTS = {"collisions", "contacts", "ev_at_fault"}
 
 
 # --------------------------------------------------------------------------- speed, inputs
@@ -72,7 +73,8 @@ def test_constant_speed_log():
     assert m["P_safe"] == 100.0 and m["P_LC"] == 100.0 and m["collisions"] == 0
     assert m["S_min"] == math.inf and m["d_min"] == math.inf   # no SVs
     assert math.isnan(m["T_solve_ms"])
-    assert all(type(v) is float for k, v in m.items() if k != "collisions")
+    assert m["contacts"] == m["ev_at_fault"] == 0 and m["no_safe"] == 0.0
+    assert all(type(v) is (int if k in COUNTS else float) for k, v in m.items())
     assert type(m["collisions"]) is int
 
 
@@ -117,6 +119,27 @@ def test_collision_counts_steps_after_the_first_state():
     assert m["collisions"] == 1
     assert m["d_min"] == pytest.approx(5.0)         # 4.0 at x_0 does not count
     assert m["S_min"] == pytest.approx((5.0 / 3.0) ** 2 - 1.0)
+
+
+def test_contacts_and_fault():
+    # EV parked at (0, -6). SV 0 comes from behind and touches it at k = 2..3 (its fault);
+    # SV 1 sits ahead and touches at k = 2 and again at k = 5 (two contacts, the EV's fault)
+    K = 6
+    log = make_log(K=K, speed=0.0)
+    svs = np.tile([[-20.0, -6.0, 0.0, 0.0], [20.0, -6.0, 0.0, 0.0]], (K + 1, 1, 1))
+    svs[2:4, 0, 0] = -5.0
+    svs[[2, 5], 1, 0] = 5.5
+    m = episode_metrics(log._replace(svs=svs))
+    assert m["collisions"] == 3                     # steps 2, 3, 5
+    assert m["contacts"] == 3 and m["ev_at_fault"] == 2
+
+
+def test_no_safe_candidate_rate():
+    admissible = np.ones((4, 3), bool)
+    admissible[1] = False                           # no candidate admissible at step 1
+    admissible[2, 0] = False
+    m = episode_metrics(make_log(K=4, admissible=admissible))
+    assert m["no_safe"] == pytest.approx(25.0) and m["P_safe"] == pytest.approx(50.0)
 
 
 def test_collision_of_a_rotated_ev():
@@ -191,6 +214,25 @@ def test_switch_backs(y_goal, n_back):
     K = len(y_goal)
     m = episode_metrics(make_log(K=K, y_goal=y_goal))
     assert m["P_LC"] == pytest.approx(100.0 * (K - n_back) / K)
+
+
+def brute_force_switch_backs(y, dt, window=2.0):
+    """The definition, decision by decision (the independent reference)."""
+    back = []
+    for k in range(len(y)):
+        is_switch = k > 0 and y[k] != y[k - 1]
+        back.append(is_switch and any(
+            y[j] != y[j - 1] and y[k] == y[j - 1] and (k - j) * dt < window - 1e-9
+            for j in range(1, k)))
+    return np.array(back, bool)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_switch_backs_against_the_definition(seed):
+    rng = np.random.default_rng(seed)
+    # lanes held for random spells of 1..25 steps
+    y = np.repeat(rng.choice([-10.0, -6.0, -2.0], 40), rng.integers(1, 25, 40))[:300]
+    np.testing.assert_array_equal(switch_backs(y, DT), brute_force_switch_backs(y, DT))
 
 
 def test_switch_back_positions():

@@ -1,0 +1,148 @@
+"""The batch runner (sim/batch.py), its statistics (sim/stats.py) and `python -m sim batch`:
+batched episodes equal single ones, sharding over devices and processes changes nothing."""
+
+import dataclasses
+import json
+import os
+import socket
+import subprocess
+import sys
+import textwrap
+
+import jax
+import numpy as np
+import pytest
+
+import jaxpto
+import sim
+from sim.batch import run_batch
+from sim.random_scenarios import SETTINGS, random_scenarios, scenario_at
+from sim.stats import summarise, wilson_interval
+
+SHORT = dataclasses.replace(SETTINGS["mixed"], duration=2.0, n_svs=8)
+
+
+@pytest.fixture(scope="module")
+def planner():
+    return jaxpto.Planner(jaxpto.PlannerConfig(horizon=20), "pto3")
+
+
+@pytest.fixture(scope="module")
+def scenarios():
+    return random_scenarios(jax.random.key(11), 3, SHORT)
+
+
+@pytest.fixture(scope="module")
+def batch(scenarios, planner):
+    return run_batch(scenarios, planner, chunk_size=2, progress=False)   # 2 chunks, 1 padded
+
+
+def test_batch_equals_single_episodes(batch, scenarios, planner):
+    assert batch.n == 3 and batch.chunk_size == 2 and batch.wall_s > 0
+    for i in range(3):
+        single = sim.episode_metrics(sim.run_episode(scenario_at(scenarios, i), planner, time_steps=False))
+        for name, value in single.items():
+            if name != "T_solve_ms":
+                np.testing.assert_allclose(batch.metrics[name][i], value, rtol=1e-8, atol=1e-8, err_msg=name)
+
+
+def test_chunking_does_not_change_results(batch, scenarios, planner):
+    whole = run_batch(scenarios, planner, chunk_size=8, progress=False)
+    assert whole.chunk_size == 3
+    for name in batch.metrics:
+        np.testing.assert_allclose(whole.metrics[name], batch.metrics[name], rtol=1e-9, atol=1e-9)
+
+
+def test_bad_input(planner, scenarios):
+    with pytest.raises(ValueError, match="batched"):
+        run_batch(sim.paper_scenario(), planner)
+    with pytest.raises(ValueError, match="Planner"):
+        run_batch(scenarios, "pto3")
+    with pytest.raises(ValueError, match="chunk_size"):
+        run_batch(scenarios, planner, chunk_size=0)
+    nan = jax.tree.map(np.array, scenarios)           # numpy copies of the leaves
+    nan.ego[1, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        run_batch(nan, planner)
+
+
+# --------------------------------------------------------------------------- devices, hosts
+def _python(code, env=None, timeout=600):
+    out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                         env={**os.environ, **(env or {})}, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout
+
+
+def test_sharded_over_two_devices_equals_one_device():
+    out = _python("""
+        import dataclasses, jax, numpy as np, jaxpto
+        from sim.batch import run_batch
+        from sim.random_scenarios import SETTINGS, random_scenarios
+        assert jax.device_count() == 2
+        scenarios = random_scenarios(jax.random.key(5), 5, dataclasses.replace(SETTINGS["mixed"], duration=1.0, n_svs=6))
+        planner = jaxpto.Planner(jaxpto.PlannerConfig(horizon=20), "pto3")
+        two = run_batch(scenarios, planner, chunk_size=4, progress=False)
+        one = run_batch(scenarios, planner, chunk_size=4, devices=jax.devices()[:1], progress=False)
+        assert (two.n_devices, one.n_devices) == (2, 1)
+        for name in one.metrics:
+            np.testing.assert_array_equal(two.metrics[name], one.metrics[name], err_msg=name)
+        print("identical")
+    """, env={"XLA_FLAGS": "--xla_force_host_platform_device_count=2"})
+    assert "identical" in out
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("localhost", 0))
+        return s.getsockname()[1]
+
+
+def test_two_processes_equal_one(tmp_path):
+    args = ["-m", "sim", "batch", "--n", "3", "--planner", "pto1", "--behaviour", "mixed",
+            "--duration", "1", "--n-svs", "6", "--seed", "2", "--no-progress"]
+    coordinator = f"localhost:{_free_port()}"
+    procs = [subprocess.Popen([sys.executable, *args, "--out", str(tmp_path / f"p{i}.json"),
+                               "--coordinator", coordinator, "--num-processes", "2", "--process-id", str(i)],
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    for p in procs:
+        _, err = p.communicate(timeout=600)
+        assert p.returncode == 0, err[-3000:]
+    single = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "single.json")],
+                            capture_output=True, text=True, timeout=600)
+    assert single.returncode == 0, single.stderr[-3000:]
+    multi, one = (json.loads((tmp_path / name).read_text()) for name in ("p0.json", "single.json"))
+    assert not (tmp_path / "p1.json").exists()                 # only process 0 writes
+    assert multi["runs"]["pto1/mixed"]["n_processes"] == 2 and multi["runs"]["pto1/mixed"]["n_devices"] == 2
+    assert multi["episodes"] == one["episodes"]
+
+
+# --------------------------------------------------------------------------- statistics
+@pytest.mark.parametrize("k, n, low, high", [
+    (0, 10, 0.0, 0.2775), (5, 10, 0.2366, 0.7634), (10, 10, 0.7225, 1.0), (1, 100, 0.0018, 0.0545)])
+def test_wilson_interval_reference_values(k, n, low, high):
+    # published values of the Wilson score interval (e.g. Newcombe 1998, Table I)
+    assert wilson_interval(k, n) == pytest.approx((low, high), abs=1e-4)
+
+
+def test_wilson_interval_covers_95_percent():
+    rng = np.random.default_rng(0)
+    for p, n in ((0.2, 50), (0.05, 200), (0.5, 30)):
+        k = rng.binomial(n, p, size=4000)
+        covered = np.mean([lo <= p <= hi for lo, hi in (wilson_interval(int(x), n) for x in k)])
+        assert 0.93 <= covered <= 0.975
+
+
+def test_summary(batch):
+    s = summarise(batch.metrics)
+    assert s["n"] == 3
+    k = int(np.sum(batch.metrics["contacts"] > 0))
+    assert s["collision"]["k"] == k and s["collision"]["ci"] == wilson_interval(k, 3)
+    assert s["e_mean"]["p5"] <= s["e_mean"]["median"] <= s["e_mean"]["p95"]
+    assert s["L_long"]["median"] == pytest.approx(np.median(batch.metrics["L_long"]))
+
+
+def test_cli_refuses_bad_arguments():
+    for bad in (["--n", "0"], ["--planner", "pto4"], ["--num-processes", "2"]):
+        out = subprocess.run([sys.executable, "-m", "sim", "batch", *bad], capture_output=True, text=True)
+        assert out.returncode == 2 and "error" in out.stderr
