@@ -1,17 +1,26 @@
-"""sim: the closed-loop traffic simulator of SPEC §7 and the episode metrics of SPEC §8.
+"""sim: the closed-loop traffic simulator of SPEC §7, the episode metrics of SPEC §8, and
+evaluation at scale on random scenarios.
 
-    scenario.py   Scenario pytree, the paper's scenario, JSON in/out
-    geometry.py   vehicle footprints and their overlap (separating axes)
-    traffic.py    IDM motion of the surrounding vehicles
-    metrics.py    episode log -> Table II metrics
-    closed_loop.py  lax.scan over steps: perceive, plan, apply, move traffic, log
+    scenario.py          Scenario pytree, the paper's scenario, JSON in/out
+    geometry.py          vehicle footprints and their overlap (separating axes)
+    traffic.py           IDM motion of the surrounding vehicles
+    behaviour.py         SV modes beyond the paper: braking, speed changes, lane changes, cut-ins
+    random_scenarios.py  seeded random congested scenarios with those modes
+    metrics.py           episode log -> Table II metrics, contacts and who is at fault
+    closed_loop.py       lax.scan over steps: perceive, plan, apply, move traffic, log
+    batch.py             many episodes in one program: vmap, chunks, devices, processes
+    stats.py             rates with Wilson intervals, distributions
 """
 
 import jaxpto  # noqa: F401  (first: enables float64, as everywhere in the project)
 
+from .batch import BatchResult, episode_summary, run_batch
+from .behaviour import Behaviour, BehaviourParams, TrafficState
 from .closed_loop import EpisodeLog, StepLog, run_episode, simulate
-from .metrics import collision_steps, episode_metrics
+from .metrics import collision_steps, episode_metrics, trajectory_metrics
+from .random_scenarios import SETTINGS, TrafficSettings, random_scenarios, scenario_at
 from .scenario import Scenario, paper_scenario, stack_scenarios
+from .stats import summarise, wilson_interval
 from .traffic import IDMParams, find_leaders, idm_acceleration, traffic_step
 
 # The public names of `sim`, in one list.
@@ -20,8 +29,13 @@ __all__ = [
     "Scenario", "paper_scenario", "stack_scenarios",
     # traffic
     "IDMParams", "idm_acceleration", "find_leaders", "traffic_step",
+    "Behaviour", "BehaviourParams", "TrafficState",
+    # random scenarios
+    "TrafficSettings", "SETTINGS", "random_scenarios", "scenario_at",
     # metrics
-    "episode_metrics", "collision_steps",
+    "episode_metrics", "collision_steps", "trajectory_metrics",
     # closed loop
     "run_episode", "simulate", "EpisodeLog", "StepLog",
+    # at scale
+    "run_batch", "episode_summary", "BatchResult", "summarise", "wilson_interval",
 ]

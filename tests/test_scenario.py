@@ -192,3 +192,40 @@ def test_stack_and_vmap():
         stack_scenarios([a, make(duration=6.0)])
     with pytest.raises(ValueError):
         stack_scenarios([])
+
+
+# --------------------------------------------------------------------------- behaviour modes
+def test_behaviour_defaults_to_idm_only_and_round_trips(tmp_path):
+    assert not np.any(np.asarray(make().behaviour.lane_changes))
+    assert np.all(np.isinf(np.asarray(make().behaviour.brake_time)))
+    batch = sim.random_scenarios(jax.random.key(1), 4, sim.SETTINGS["mixed"])
+    for i in range(4):
+        scn = sim.scenario_at(batch, i)
+        path = tmp_path / f"s{i}.json"
+        scn.to_json(path)
+        text = path.read_text()
+        assert "Infinity" not in text                     # "never" is null: standard JSON
+        back = Scenario.from_json(path)
+        for a, b in zip(jax.tree.leaves(back), jax.tree.leaves(scn)):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("brake_time", [1.0], r"behaviour.brake_time must have shape \(2,\)"),
+    ("brake_decel", [3.0, float("nan")], "behaviour.brake_decel must be finite"),
+    ("speed_change_time", [-1.0, None], "behaviour.speed_change_time must be >= 0 or inf"),
+    ("lane_changes", [1, 0], "behaviour.lane_changes: expected true/false"),
+    ("cut_in", "yes", "behaviour.cut_in: expected a list"),
+])
+def test_malformed_behaviour(field, value, message):
+    data = make().to_dict()
+    data["behaviour"][field] = value
+    with pytest.raises(ValueError, match=message):
+        Scenario.from_dict(data)
+
+
+def test_behaviour_fields_must_all_be_there():
+    data = make().to_dict()
+    del data["behaviour"]["cut_in"]
+    with pytest.raises(ValueError, match="missing field.*cut_in"):
+        Scenario.from_dict(data)
