@@ -7,5 +7,5 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 python -c "import jax; print('JAX', jax.__version__, jax.devices())"
-python benchmarks/batch_episodes.py --planner pto6 --host-devices 1 --chunks 8,64,512 --duration 2
-JAX_PLATFORMS=cpu python benchmarks/batch_episodes.py --planner pto6 --host-devices 1 --chunks 8,64 --duration 2
+python benchmarks/batch_episodes.py --planner pto6 --host-devices 1 --chunks 1,64,512 --duration 2
+JAX_PLATFORMS=cpu python benchmarks/batch_episodes.py --planner pto6 --host-devices 1,2 --chunks 1,8 --duration 2

@@ -92,7 +92,10 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
     """Run every scenario of the batch (leading axis n on every leaf) in closed loop.
 
     chunk_size: scenarios per compiled call, rounded up to a multiple of the number of
-    devices (default: 8 per device); the last chunk is padded and the padding dropped.
+    devices; the last chunk is padded and the padding dropped. Default: 1 per CPU device
+    (on a CPU a batch of episodes costs more per episode than one: the planner's small
+    matrix algebra vectorises poorly across lanes, `benchmarks/batch_episodes.py`), 64 per
+    device otherwise (not measured: no GPU was at hand).
     devices: the devices to shard over (default: all, of every process). progress: a tqdm
     bar on process 0.
     """
@@ -110,7 +113,8 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
             raise ValueError(f"scenarios.{name} contains NaN or inf")
     devices = list(jax.devices() if devices is None else devices)
     n, n_dev = int(np.shape(scenarios.ego)[0]), len(devices)
-    size = 8 * n_dev if chunk_size is None else int(chunk_size)
+    per_device = 1 if devices[0].platform == "cpu" else 64
+    size = per_device * n_dev if chunk_size is None else int(chunk_size)
     if size < 1:
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     size = -(-min(size, n) // n_dev) * n_dev

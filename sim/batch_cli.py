@@ -41,7 +41,10 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--preset", choices=("default", "paper"), default="default",
                         help="planner parameters (as in `python -m sim`)")
     parser.add_argument("--chunk", type=int, default=None,
-                        help="scenarios per compiled call (default 8 per device); bounds the memory")
+                        help="scenarios per compiled call (default: 1 per CPU device, 64 per GPU); bounds the memory")
+    parser.add_argument("--cpu-devices", type=int, default=None, metavar="D",
+                        help="split the CPU into D devices to shard over (default: JAX's, 1; use the "
+                             "number of cores)")
     parser.add_argument("--out", metavar="FILE", help="write per-episode metrics, summaries and run info as JSON")
     parser.add_argument("--plot", metavar="DIR", help="write histograms of the metrics into DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -52,6 +55,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     args = parser.parse_args(argv)
     if args.n < 1:
         parser.error("--n must be >= 1")
+    if args.cpu_devices is not None and args.cpu_devices < 1:
+        parser.error("--cpu-devices must be >= 1")
     if args.coordinator is None and args.num_processes != 1:
         parser.error("--num-processes > 1 needs --coordinator HOST:PORT")
     return args
@@ -66,6 +71,8 @@ def initialize_distributed(coordinator: str, num_processes: int, process_id: int
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.cpu_devices:
+        jax.config.update("jax_num_cpu_devices", args.cpu_devices)
     if args.coordinator:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
     import jaxpto

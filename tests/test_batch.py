@@ -99,22 +99,23 @@ def _free_port():
 
 
 def test_two_processes_equal_one(tmp_path):
-    args = ["-m", "sim", "batch", "--n", "3", "--planner", "pto1", "--behaviour", "mixed",
-            "--duration", "1", "--n-svs", "6", "--seed", "2", "--no-progress"]
+    # `python -m sim batch` in two processes (gloo collectives on the CPU), one device each,
+    # against run_batch on the same scenarios in this process
     coordinator = f"localhost:{_free_port()}"
-    procs = [subprocess.Popen([sys.executable, *args, "--out", str(tmp_path / f"p{i}.json"),
-                               "--coordinator", coordinator, "--num-processes", "2", "--process-id", str(i)],
+    args = ["-m", "sim", "batch", "--n", "3", "--planner", "pto1", "--behaviour", "mixed", "--duration", "1",
+            "--n-svs", "6", "--seed", "2", "--no-progress", "--coordinator", coordinator, "--num-processes", "2"]
+    procs = [subprocess.Popen([sys.executable, *args, "--process-id", str(i), "--out", str(tmp_path / f"p{i}.json")],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
     for p in procs:
         _, err = p.communicate(timeout=600)
         assert p.returncode == 0, err[-3000:]
-    single = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "single.json")],
-                            capture_output=True, text=True, timeout=600)
-    assert single.returncode == 0, single.stderr[-3000:]
-    multi, one = (json.loads((tmp_path / name).read_text()) for name in ("p0.json", "single.json"))
+    multi = json.loads((tmp_path / "p0.json").read_text())
     assert not (tmp_path / "p1.json").exists()                 # only process 0 writes
     assert multi["runs"]["pto1/mixed"]["n_processes"] == 2 and multi["runs"]["pto1/mixed"]["n_devices"] == 2
-    assert multi["episodes"] == one["episodes"]
+    scenarios = random_scenarios(jax.random.key(2), 3, dataclasses.replace(SETTINGS["mixed"], duration=1.0, n_svs=6))
+    here = run_batch(scenarios, jaxpto.Planner(jaxpto.PlannerConfig(), "pto1"), progress=False)
+    for name, values in multi["episodes"]["pto1/mixed"].items():
+        np.testing.assert_array_equal(values, here.metrics[name], err_msg=name)
 
 
 # --------------------------------------------------------------------------- statistics
