@@ -13,13 +13,12 @@ import time
 import jax
 
 import jaxpto
+from jaxpto.candidates import PRESETS as PLANNERS
 
 from .closed_loop import run_episode
 from .metrics import episode_metrics
 from .report import table
 from .scenario import Scenario, paper_scenario
-
-PLANNERS = ("pto1", "pto3", "pto6")
 
 
 def parse_args(argv=None) -> argparse.Namespace:

@@ -18,7 +18,7 @@ import sys
 
 import jax
 
-PLANNERS = ("pto1", "pto3", "pto6")
+from jaxpto.candidates import PRESETS as PLANNERS
 
 
 def parse_args(argv=None) -> argparse.Namespace:
