@@ -8,7 +8,6 @@ start and the previous goal) is a pytree.
 
 from __future__ import annotations
 
-from functools import partial
 from typing import NamedTuple
 
 import jax
