@@ -13,8 +13,8 @@ import time
 import jax
 
 import jaxpto
-from jaxpto.candidates import PRESETS as PLANNERS
 
+from .cli_options import add_planner_options, planner_config, planners
 from .closed_loop import run_episode
 from .metrics import episode_metrics
 from .report import table
@@ -27,11 +27,7 @@ def parse_args(argv=None) -> argparse.Namespace:
         description="Run the paper's congested three-lane scenario (or a scenario file) in closed "
                     "loop with the PTO1/PTO3/PTO6 planners and print Table II beside the paper's. "
                     "`python -m sim batch --help`: many random scenarios with statistics.")
-    parser.add_argument("--planner", choices=PLANNERS + ("all",), default="all",
-                        help="which candidate set to run (default: all three)")
-    parser.add_argument("--preset", choices=("default", "paper"), default="default",
-                        help="planner parameters: 'default' (safety weight lambda = 5e5, reproduces "
-                             "the paper's behaviour) or 'paper' (every value as printed, lambda = 5)")
+    add_planner_options(parser)
     parser.add_argument("--scenario", metavar="FILE.json",
                         help="scenario file (fields ego, svs, sv_v_des, duration); default: the paper's")
     parser.add_argument("--duration", type=float, metavar="S",
@@ -62,8 +58,8 @@ def main(argv=None) -> int:
     except (ValueError, FileNotFoundError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    cfg = jaxpto.PlannerConfig() if args.preset == "default" else jaxpto.PlannerConfig.paper()
-    names = PLANNERS if args.planner == "all" else (args.planner,)
+    cfg = planner_config(args)
+    names = planners(args)
     print(f"jaxpto on {jax.devices()[0].platform.upper()} ({platform.processor() or platform.machine()}), "
           f"{scenario.n_svs} SVs, {scenario.duration:g} s, preset '{args.preset}'", flush=True)
     results, logs, info = {}, {}, {}

@@ -81,9 +81,10 @@ class BatchResult:
 
 
 def _chunk(scenarios: Scenario, start: int, size: int, n: int) -> Scenario:
-    """Scenarios start..start+size-1 as numpy leaves, past the end padded with the last one."""
+    """Scenarios start..start+size-1 of a batch with numpy leaves, past the end padded with
+    the last one."""
     index = np.minimum(np.arange(start, start + size), n - 1)
-    return jax.tree.map(lambda a: np.asarray(a)[index], scenarios)
+    return jax.tree.map(lambda a: a[index], scenarios)
 
 
 def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int | None = None,
@@ -108,8 +109,9 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
         raise ValueError(f"planner must be a jaxpto.Planner, got {type(planner).__name__}")
     if abs(scenarios.dt - planner.cfg.dt) > 1e-12:
         raise ValueError(f"scenario dt ({scenarios.dt} s) differs from the planner's dt ({planner.cfg.dt} s)")
+    scenarios = jax.tree.map(np.asarray, scenarios)     # one copy to the host, chunks index it
     for name, leaf in (("ego", scenarios.ego), ("svs", scenarios.svs)):
-        if not np.all(np.isfinite(np.asarray(leaf))):
+        if not np.all(np.isfinite(leaf)):
             raise ValueError(f"scenarios.{name} contains NaN or inf")
     devices = list(jax.devices() if devices is None else devices)
     n, n_dev = int(np.shape(scenarios.ego)[0]), len(devices)

@@ -18,7 +18,7 @@ import sys
 
 import jax
 
-from jaxpto.candidates import PRESETS as PLANNERS
+from .cli_options import add_planner_options, planner_config, planners
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -30,16 +30,13 @@ def parse_args(argv=None) -> argparse.Namespace:
                     "sharded over devices) and print collision rates with 95 %% Wilson intervals, "
                     "the rate of steps without an admissible candidate and metric distributions.")
     parser.add_argument("--n", type=int, default=1000, help="number of random scenarios (default 1000)")
-    parser.add_argument("--planner", choices=PLANNERS + ("all",), default="all",
-                        help="candidate set (default: all three, on the same scenarios)")
+    add_planner_options(parser)
     parser.add_argument("--behaviour", choices=tuple(SETTINGS) + ("all",), default="all",
                         help="SV behaviour setting: 'idm' (the paper's: IDM only), 'mixed' (braking, "
                              "speed changes, lane changes, cut-ins) or all (default)")
     parser.add_argument("--seed", type=int, default=0, help="random seed of the scenarios (default 0)")
     parser.add_argument("--n-svs", type=int, default=None, help="SVs per scenario (default 12)")
     parser.add_argument("--duration", type=float, default=None, help="episode length in s (default 20)")
-    parser.add_argument("--preset", choices=("default", "paper"), default="default",
-                        help="planner parameters (as in `python -m sim`)")
     parser.add_argument("--chunk", type=int, default=None,
                         help="scenarios per compiled call (default: 1 per CPU device, 64 per GPU); bounds the memory")
     parser.add_argument("--cpu-devices", type=int, default=None, metavar="D",
@@ -82,8 +79,7 @@ def main(argv=None) -> int:
     from .stats import summarise, table
 
     lead = jax.process_index() == 0
-    cfg = jaxpto.PlannerConfig() if args.preset == "default" else jaxpto.PlannerConfig.paper()
-    planners = PLANNERS if args.planner == "all" else (args.planner,)
+    cfg = planner_config(args)
     settings = tuple(SETTINGS) if args.behaviour == "all" else (args.behaviour,)
     overrides = {k: v for k, v in (("n_svs", args.n_svs), ("duration", args.duration)) if v is not None}
     if lead:
@@ -94,7 +90,7 @@ def main(argv=None) -> int:
     for setting in settings:
         traffic = dataclasses.replace(SETTINGS[setting], **overrides)
         scenarios = random_scenarios(jax.random.key(args.seed), args.n, traffic)
-        for name in planners:
+        for name in planners(args):
             result = run_batch(scenarios, jaxpto.Planner(cfg, name), chunk_size=args.chunk,
                                progress=not args.no_progress)
             key = (name, setting)

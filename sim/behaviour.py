@@ -109,6 +109,13 @@ class TrafficState(NamedTuple):
         return cls(svs, svs[:, 1], svs[:, 1], jnp.full((n,), -jnp.inf), jnp.zeros((n,), bool))
 
 
+def _lanes_held(state: TrafficState, t, change_duration: float):
+    """Per SV (n,): whether a lane change is under way at time t, and the lateral position
+    of the second lane it occupies meanwhile (its target; its own oy when not changing)."""
+    changing = t < state.change_start + change_duration
+    return changing, jnp.where(changing, state.lane_to, state.svs[:, 1])
+
+
 def _quintic(tau):
     """Position s(tau) and rate ds/dtau of the lateral profile; tau clipped to [0, 1]."""
     tau = jnp.clip(tau, 0.0, 1.0)
@@ -148,8 +155,7 @@ def _lane_decisions(state: TrafficState, v_des, behaviour: Behaviour, ego, t, p:
     cx, cy = jnp.concatenate([ox, ego[:1]]), jnp.concatenate([oy, ego[1:2]])
     cv = jnp.concatenate([vx, ego_vx[None]])
     c_vdes = jnp.concatenate([v_des, ego_vx[None]])
-    changing = t < state.change_start + p.change_duration
-    own_target = jnp.where(changing, state.lane_to, oy)
+    _, own_target = _lanes_held(state, t, p.change_duration)
     cy_target = jnp.concatenate([own_target, ego[1:2]])
     exclude = jnp.eye(n, n + 1, dtype=bool)
     L, idm = p.idm.length, p.idm
@@ -207,10 +213,10 @@ def step(state: TrafficState, v_des0, behaviour: Behaviour, ego, t, dt: float,
         lane_to=jnp.where(start, y_new, state.lane_to),
         change_start=jnp.where(start, t, state.change_start),
         cut_in_done=state.cut_in_done | cut_in)
-    changing = t < state.change_start + params.change_duration
+    changing, second_lane = _lanes_held(state, t, params.change_duration)
     # longitudinal: the nearer leader of the current and (while changing) the target lane
     vx = svs[:, 2]
-    gap, leader_speed = find_leaders(svs, ego, idm, jnp.where(changing, state.lane_to, svs[:, 1]))
+    gap, leader_speed = find_leaders(svs, ego, idm, second_lane)
     a = idm_acceleration(vx, v_des, gap, vx - leader_speed, idm)
     braking = (t >= behaviour.brake_time) & (t < behaviour.brake_time + behaviour.brake_duration)
     a = jnp.where(braking, jnp.minimum(a, -behaviour.brake_decel), a)
