@@ -120,6 +120,9 @@ class SolverOptions:
     max_iter       SQP iteration cap.
     tol_stat       stationarity tolerance: ||grad_z L||_inf / (1 + ||grad J||_inf).
     tol_feas       feasibility tolerance on dynamics defects and bound violations.
+    qp_solver      "active_set": the warm-started active-set method of `active_set`, with the
+                   interior point as its fallback; "interior_point": the interior point alone.
+    qp_active_set_iter  active-set iteration cap of each QP before the fallback.
     qp_max_iter    interior-point iteration cap of each QP.
     qp_tol         QP tolerance on its scaled KKT residuals and complementarity.
     ls_steps       number of backtracking step sizes tried (1, 1/2, ... 1/2^(ls_steps-1)).
@@ -130,6 +133,8 @@ class SolverOptions:
     max_iter: int = 200
     tol_stat: float = 1e-6
     tol_feas: float = 1e-9
+    qp_solver: str = "active_set"
+    qp_active_set_iter: int = 12
     qp_max_iter: int = 40
     qp_tol: float = 1e-9
     ls_steps: int = 12
@@ -141,7 +146,9 @@ class SolverOptions:
         return cls(**{"max_iter": iterations, **overrides})
 
     def __post_init__(self) -> None:
-        for name in ("max_iter", "qp_max_iter", "ls_steps"):
+        if self.qp_solver not in ("active_set", "interior_point"):
+            raise ValueError(f"qp_solver must be 'active_set' or 'interior_point', got {self.qp_solver!r}")
+        for name in ("max_iter", "qp_active_set_iter", "qp_max_iter", "ls_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")

@@ -25,7 +25,8 @@ from .perception import perceive
 from .validation import as_array
 
 # The planner's default: warm-started SQP capped at five iterations per control step, QPs to
-# 1e-8 in at most 15 interior-point iterations. Cheaper settings change the closed loop: with
+# 1e-8 by the active-set method warm-started from the previous multipliers (its fallback, the
+# interior point, capped at 15 iterations). Cheaper settings change the closed loop: with
 # 2 or 3 SQP iterations PTO1 no longer stays behind the slow centre lane as it does when every
 # step converges, and with QPs to 1e-6 PTO3 switches back more often (P_LC 97.5 %);
 # benchmarks/closed_loop_modes.py compares the modes.
@@ -34,11 +35,13 @@ PLANNER_OPTIONS = SolverOptions(max_iter=5, qp_tol=1e-8, qp_max_iter=15)
 
 class PlannerMemory(NamedTuple):
     """What the planner carries between steps: x (B, N+1, 5), u (B, N, 2) every
-    candidate's warm start; y_prev () the previous chosen lateral goal (m)."""
+    candidate's warm start; y_prev () the previous chosen lateral goal (m); multipliers
+    (B, (N+1) 5 + N 2) every candidate's bound multipliers, the warm start of its first QP."""
 
     x: jax.Array
     u: jax.Array
     y_prev: jax.Array
+    multipliers: jax.Array
 
 
 class Plan(NamedTuple):
@@ -74,7 +77,8 @@ def cold_memory(x, targets, y_prev, cfg: PlannerConfig) -> PlannerMemory:
     """Initial warm starts: a 3 s lateral move to each candidate's goal at the current speed."""
     speed = jnp.maximum(x[3], 1.0)
     xs, us = jax.vmap(lambda y: lateral_move(x, y, speed, 3.0, cfg))(targets[:, 0])
-    return PlannerMemory(xs, us, jnp.asarray(y_prev, jnp.float64))
+    multipliers = jnp.zeros((targets.shape[0], xs.shape[1] * NX + us.shape[1] * NU))
+    return PlannerMemory(xs, us, jnp.asarray(y_prev, jnp.float64), multipliers)
 
 
 def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: SolverOptions,
@@ -84,8 +88,8 @@ def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: 
     perceived, mask, index = perceive(x, svs, cfg.n_perceived, valid)
     svs_pred = predict_svs(perceived, cfg.horizon, cfg.dt)
     params = OCPParams(x, svs_pred, mask, targets[:, 0], targets[:, 1])
-    solve = jax.vmap(sqp.solve, in_axes=(OCPParams(None, None, None, 0, 0), 0, 0, None, None))
-    result = solve(params, memory.x, memory.u, cfg, opts)
+    solve = jax.vmap(sqp.solve, in_axes=(OCPParams(None, None, None, 0, 0), 0, 0, None, None, 0))
+    result = solve(params, memory.x, memory.u, cfg, opts, memory.multipliers)
     decision = decide(result.x, result.u, targets[:, 0], memory.y_prev, svs_pred, mask, cfg)
     c = decision.choice
     plan = Plan(result.u[c, 0], c, targets[c, 0], targets[c, 1], result.x, result.u,
@@ -96,8 +100,9 @@ def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: 
     xs_next, us_next = sqp.shift(result.x, result.u, cfg.dt)
     fresh = cold_memory(xs_next[c, 0], targets, 0.0, cfg)
     failed = (result.status == sqp.FAILED)[:, None, None]
+    multipliers = jnp.where(failed[:, :, 0], 0.0, sqp.shift_multipliers(result.multipliers, cfg.horizon))
     memory = PlannerMemory(jnp.where(failed, fresh.x, xs_next), jnp.where(failed, fresh.u, us_next),
-                           targets[c, 0])
+                           targets[c, 0], multipliers)
     return plan, memory
 
 
@@ -157,7 +162,8 @@ class Planner:
         if not isinstance(memory, PlannerMemory):
             raise ValueError(f"memory must be the PlannerMemory from Planner.init/step, got {type(memory).__name__}")
         B, N = self.n_candidates, self.cfg.horizon
-        for name, shape in (("x", (B, N + 1, NX)), ("u", (B, N, NU)), ("y_prev", ())):
+        for name, shape in (("x", (B, N + 1, NX)), ("u", (B, N, NU)), ("y_prev", ()),
+                            ("multipliers", (B, (N + 1) * NX + N * NU))):
             if tuple(np.shape(getattr(memory, name))) != shape:
                 raise ValueError(f"memory.{name} has shape {np.shape(getattr(memory, name))}, "
                                  f"expected {shape} for this planner")

@@ -112,9 +112,11 @@ def _dynamics_residual(qp: BoxQP, z):
     return _mv(qp.A, x[:-1]) + _mv(qp.B, u) + qp.b - x[1:], qp.x_init - x[0]
 
 
-def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None) -> QPSolution:
+def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, skip=False) -> QPSolution:
     """Solve the QP to tolerance `tol` on the scaled KKT residual (at most `max_iter` IPM
-    iterations). z_init: optional flat initial primal (default: zero)."""
+    iterations). z_init: optional flat initial primal (default: zero). skip: a traced bool;
+    where True no iteration is taken (for a caller that already has the solution: under
+    vmap the loop then runs only for the lanes that need it)."""
     nx = qp.q.shape[-1]
     bound = jnp.stack([_flat(qp.x_lower.at[0].set(-jnp.inf), qp.u_lower),
                        _flat(qp.x_upper.at[0].set(jnp.inf), qp.u_upper)])
@@ -216,7 +218,7 @@ def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None) -> QPS
         r_d=jnp.zeros_like(z0), r_dyn=jnp.zeros_like(qp.b), r_x0=jnp.zeros_like(qp.x_init),
         mu=jnp.array(0.0, qp.q.dtype)))
     state = jax.lax.while_loop(
-        lambda st: (st.iteration < max_iter) & (st.residual > tol) & ~st.stalled,
+        lambda st: (st.iteration < max_iter) & (st.residual > tol) & ~st.stalled & ~jnp.asarray(skip, bool),
         iterate, state)
     x, u = _split(qp, state.z)
     return QPSolution(x, u, state.costate, jnp.where(has[0], state.lam[0], 0.0),

@@ -9,7 +9,8 @@ R (N, nu, nu), r (N, nu), S (N, nu, nx), A (N, nx, nx), B (N, nx, nu), b (N, nx)
 
 `factorize` runs the backward recursion of the matrices once; `solve` reuses it for any
 right-hand side (q, r, b, x0), so that an interior-point method pays one factorisation
-per iteration for both its predictor and corrector.
+per iteration for both its predictor and corrector. `solve_lq` does both for one right-hand
+side in two sweeps.
 
 Performance notes (XLA CPU, under vmap, small nx, nu): the small matrix algebra is written
 out as broadcast products rather than `jnp.dot` (batched tiny dot products are dispatched
@@ -101,18 +102,45 @@ def factorize(Q, R, S, A, B) -> Factorization:
     the reductions XLA's CPU backend hands to a slow library call for large batches."""
 
     def backward(P_next, k):
-        Q_k, R_k, S_k, A_k, B_k = (_stage(a, k) for a in (Q, R, S, A, B))
-        P_next = _sym(P_next)
-        BtP = _mm(_t(B_k), P_next)                        # (nu, nx)
-        R_bar = R_k + _mm(BtP, B_k)
-        G = S_k + _mm(BtP, A_k)                            # (nu, nx)
-        R_inv = spd_inverse(R_bar)
-        K = -_mm(R_inv, G)
-        P = Q_k + _mm_sum(_t(A_k), _mm(P_next, A_k)) + _mm(_t(G), K)
+        P, K, R_inv = _backward_step(_sym(P_next), *(_stage(a, k) for a in (Q, R, S, A, B)))
         return P, (P, K, R_inv)
 
     _, (P, K, R_inv) = lax.scan(backward, Q[-1], jnp.arange(R.shape[0]), reverse=True)
     return Factorization(_sym(jnp.concatenate([P, Q[-1:]])), K, R_inv)
+
+
+def _backward_step(P_next, Q_k, R_k, S_k, A_k, B_k):
+    """One stage of the backward recursion of the matrices: (P_k, K_k, R_inv_k) from the
+    (symmetrised) P_{k+1}."""
+    BtP = _mm(_t(B_k), P_next)                        # (nu, nx)
+    R_bar = R_k + _mm(BtP, B_k)
+    G = S_k + _mm(BtP, A_k)                            # (nu, nx)
+    R_inv = spd_inverse(R_bar)
+    K = -_mm(R_inv, G)
+    return Q_k + _mm_sum(_t(A_k), _mm(P_next, A_k)) + _mm(_t(G), K), K, R_inv
+
+
+def solve_lq(Q, q, R, r, S, A, B, b, x0):
+    """`solve(factorize(...), ...)` for a problem solved once: the vectors ride along the
+    backward recursion of the matrices (two sweeps instead of three). Same returns as `solve`:
+    x (N+1, nx), u (N, nu), costate (N, nx)."""
+
+    def backward(carry, k):
+        P_next, p_next = carry
+        P_next = _sym(P_next)
+        Q_k, q_k, R_k, r_k, S_k, A_k, B_k, b_k = (_stage(a, k) for a in (Q, q, R, r, S, A, B, b))
+        P, K, R_inv = _backward_step(P_next, Q_k, R_k, S_k, A_k, B_k)
+        d = _mv(P_next, b_k) + p_next                  # gradient of the cost-to-go at b_k
+        g = r_k + _mv(_t(B_k), d)
+        k_ff = -_mv(R_inv, g)
+        p = q_k + _mv(_t(A_k), d) + _mv(_t(K), g)
+        return (P, p), (P_next, p_next, K, k_ff)
+
+    N = R.shape[0]
+    _, (P_next, p_next, K, k_ff) = lax.scan(backward, (Q[-1], q[-1]), jnp.arange(N), reverse=True)
+    x = _linear_recursion(A + _mm_sum(B, K), _mv(B, k_ff) + b, x0)
+    u = _mv(K, x[:-1]) + k_ff
+    return x, u, _mv(P_next, x[1:]) + p_next
 
 
 def _linear_recursion(M, c, v0, reverse=False):

@@ -1,10 +1,11 @@
 """Gauss-Newton SQP for one candidate's multiple-shooting OCP (SPEC §5).
 
 One iteration: linearise the RK4 dynamics, build the generalised Gauss-Newton model of J,
-solve the box-constrained QP in (dX, dU) (`qp.solve`), and take the longest step of
+solve the box-constrained QP in (dX, dU) (`active_set.solve`, warm-started from the
+previous QP's bound multipliers, or the interior point `qp.solve`), and take the longest step of
 1, 1/2, 1/4, ... that satisfies the Armijo condition on the exact-penalty merit
-    phi(X, U) = J + mu * sum |defects| + rho * sum(state-bound violations),
-all trial steps evaluated at once (no sequential backtracking). mu grows to stay above the
+    phi(X, U) = J + mu * sum |defects| + rho * sum(state-bound violations)
+(backtracking: one merit evaluation per trial, usually one). mu grows to stay above the
 dynamics multipliers. State bounds are soft with the exact penalty rho
 (`SolverOptions.bound_penalty`) so that every QP is feasible, also when x0 lies outside the
 bounds; input bounds are hard and always met.
@@ -23,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import active_set
 from . import qp as box_qp
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams, objective, quadratic_model
@@ -34,9 +36,12 @@ STATUS_NAMES = ("converged", "max_iter", "failed", "infeasible")
 
 class SQPResult(NamedTuple):
     """x (N+1, 5), u (N, 2): the solution; cost: J; status: int code; iterations: SQP
-    iterations; qp_iterations: interior-point iterations, all QPs together; stationarity:
+    iterations; qp_iterations: QP iterations (active-set and interior-point), all QPs
+    together; stationarity:
     scaled Lagrangian gradient of the last QP's linearisation point; feasibility: max
-    defect or state-bound violation of (x, u)."""
+    defect or state-bound violation of (x, u); multipliers: the last QP's bound multipliers
+    (lam_upper - lam_lower), flat ((N+1) 5 + N 2,) over [x.ravel(), u.ravel()], the warm
+    start of the next solve (`shift`)."""
 
     x: jax.Array
     u: jax.Array
@@ -46,11 +51,13 @@ class SQPResult(NamedTuple):
     qp_iterations: jax.Array
     stationarity: jax.Array
     feasibility: jax.Array
+    multipliers: jax.Array
 
 
 class _Iterate(NamedTuple):
     x: jax.Array
     u: jax.Array
+    y: jax.Array          # the last QP's bound multipliers (flat), the next QP's warm start
     mu: jax.Array
     iteration: jax.Array
     qp_iterations: jax.Array
@@ -70,9 +77,12 @@ def _bound_violation(xs, lower, upper):
     return jnp.maximum(lower - xs[1:], 0.0) + jnp.maximum(xs[1:] - upper, 0.0)
 
 
-def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOptions) -> SQPResult:
+def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOptions,
+          multipliers=None) -> SQPResult:
     """Solve one OCP from the initial guess (x_init (N+1, 5), u_init (N, 2)); x_init[0] is
-    replaced by params.x0 and u_init is clipped to the input bounds."""
+    replaced by params.x0 and u_init is clipped to the input bounds. multipliers: optional
+    bound multipliers of a similar problem (`SQPResult.multipliers`, shifted), the first
+    QP's warm start (default zero)."""
     x_lo, x_hi = (jnp.asarray(b) for b in state_bounds(cfg))
     u_lo, u_hi = (jnp.asarray(b) for b in input_bounds(cfg))
     rho = opts.bound_penalty
@@ -97,7 +107,10 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
             A=A, B=B, b=_defects(xs, us, cfg), x_init=params.x0 - xs[0],
             x_lower=x_lo - xs, x_upper=x_hi - xs, x_penalty=jnp.full(xs.shape, rho),
             u_lower=u_lo - us, u_upper=u_hi - us, u_penalty=jnp.full(us.shape, jnp.inf))
-        step = box_qp.solve(sub, opts.qp_max_iter, opts.qp_tol)
+        if opts.qp_solver == "active_set":
+            step = active_set.solve(sub, it.y, opts.qp_active_set_iter, opts.qp_tol, opts.qp_max_iter)
+        else:
+            step = box_qp.solve(sub, opts.qp_max_iter, opts.qp_tol)
         dx, du = step.x, step.u
 
         # stationarity: at the QP solution grad_z L(current; QP multipliers) = -H dz
@@ -106,21 +119,29 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
         grad_scale = 1.0 + jnp.maximum(jnp.max(jnp.abs(model.gx)), jnp.max(jnp.abs(model.gu)))
         stationarity = jnp.max(jnp.abs(H_dz)) / grad_scale
 
-        # exact-penalty merit line search, all trial steps at once
+        # exact-penalty merit line search: backtrack from the full step to the first (the
+        # longest) step that satisfies Armijo, or to the shortest step
         mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(step.costate)))
         J0, c0, v0 = merit_terms(xs, us)
         slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * c0
                  + rho * (jnp.sum(_bound_violation(xs + dx, x_lo, x_hi)) - v0))
-        Jt, ct, vt = jax.vmap(lambda t: merit_terms(xs + t * dx, us + t * du))(steps)
-        merit0, merit_t = J0 + mu * c0 + rho * v0, Jt + mu * ct + rho * vt
-        armijo = merit_t <= merit0 + 1e-4 * steps * jnp.minimum(slope, 0.0)
-        alpha = steps[jnp.argmax(armijo)]    # longest accepted step; the shortest if none
-        alpha = jnp.where(jnp.any(armijo), alpha, steps[-1])
+        merit0 = J0 + mu * c0 + rho * v0
+
+        def accepted(k):
+            J, c, v = merit_terms(xs + steps[k] * dx, us + steps[k] * du)
+            merit = J + mu * c + rho * v
+            return merit <= merit0 + 1e-4 * steps[k] * jnp.minimum(slope, 0.0), merit
+
+        full_ok, full_merit = accepted(0)
+        k_accepted, _ = jax.lax.while_loop(
+            lambda c: ~c[1] & (c[0] < opts.ls_steps - 1),
+            lambda c: (c[0] + 1, accepted(c[0] + 1)[0]), (jnp.array(0), full_ok))
+        alpha = steps[k_accepted]
         x_new, u_new = xs + alpha * dx, jnp.clip(us + alpha * du, u_lo, u_hi)
 
         feas = feasibility(x_new, u_new)
         finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
-                  & jnp.isfinite(stationarity) & jnp.isfinite(merit_t[0]))
+                  & jnp.isfinite(stationarity) & jnp.isfinite(full_merit))
         stationary = step.converged & (stationarity <= opts.tol_stat)
         defects_ok = jnp.max(jnp.abs(_defects(x_new, u_new, cfg))) <= opts.tol_feas
         iteration = it.iteration + 1
@@ -128,7 +149,7 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
             [~finite, stationary & (feas <= opts.tol_feas), stationary & defects_ok,
              iteration >= opts.max_iter],
             [FAILED, CONVERGED, INFEASIBLE, MAX_ITER], default=MAX_ITER)
-        new = _Iterate(x_new, u_new, mu, iteration, it.qp_iterations + step.iterations, status,
+        new = _Iterate(x_new, u_new, step.lam_upper - step.lam_lower, mu, iteration, it.qp_iterations + step.iterations, status,
                        stationarity, feas, (status != MAX_ITER) | (iteration >= opts.max_iter))
         # a non-finite step is not taken: keep the last finite iterate
         return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
@@ -136,17 +157,32 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
 
     x0 = jnp.asarray(x_init).at[0].set(params.x0)
     u0 = jnp.clip(jnp.asarray(u_init), u_lo, u_hi)
-    start = _Iterate(x0, u0, jnp.zeros(()), jnp.array(0), jnp.array(0), jnp.array(MAX_ITER),
+    y0 = jnp.zeros(x0.size + u0.size) if multipliers is None else multipliers
+    start = _Iterate(x0, u0, y0, jnp.zeros(()), jnp.array(0), jnp.array(0), jnp.array(MAX_ITER),
                      jnp.array(jnp.inf), feasibility(x0, u0), jnp.array(False))
     final = jax.lax.while_loop(lambda it: ~it.done, iterate, start)
     return SQPResult(final.x, final.u, objective(final.x, final.u, params, cfg), final.status,
-                     final.iteration, final.qp_iterations, final.stationarity, final.feasibility)
+                     final.iteration, final.qp_iterations, final.stationarity, final.feasibility,
+                     final.y)
+
+
+def _shift_stages(a):
+    """Drop the first stage and repeat the last: a (..., K, n) -> same shape."""
+    return jnp.concatenate([a[..., 1:, :], a[..., -1:, :]], axis=-2)
 
 
 def shift(xs, us, dt: float):
     """Warm start for the next control step: drop the first stage, repeat the last input,
     propagate the last state. xs (..., N+1, 5), us (..., N, 2) -> same shapes."""
-    u_next = jnp.concatenate([us[..., 1:, :], us[..., -1:, :]], axis=-2)
     x_last = jnp.vectorize(lambda x, u: rk4_step(x, u, dt), signature="(n),(m)->(n)")(
         xs[..., -1, :], us[..., -1, :])
-    return jnp.concatenate([xs[..., 1:, :], x_last[..., None, :]], axis=-2), u_next
+    return jnp.concatenate([xs[..., 1:, :], x_last[..., None, :]], axis=-2), _shift_stages(us)
+
+
+def shift_multipliers(multipliers, horizon: int):
+    """The bound multipliers shifted like the plan (`shift`): (..., (N+1) 5 + N 2) -> same."""
+    n_x = (horizon + 1) * NX
+    lead = multipliers.shape[:-1]
+    y_x = _shift_stages(multipliers[..., :n_x].reshape(lead + (horizon + 1, NX)))
+    y_u = _shift_stages(multipliers[..., n_x:].reshape(lead + (horizon, NU)))
+    return jnp.concatenate([y_x.reshape(lead + (-1,)), y_u.reshape(lead + (-1,))], axis=-1)
