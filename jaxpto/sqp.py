@@ -54,16 +54,27 @@ class SQPResult(NamedTuple):
     multipliers: jax.Array
 
 
+class _Point(NamedTuple):
+    """What the SQP needs to know of a point (xs, us): J, the sums (for the merit) and
+    maxima (for feasibility) of |defects| and of the state-bound violations."""
+
+    cost: jax.Array
+    defect_sum: jax.Array
+    violation_sum: jax.Array
+    defect_max: jax.Array
+    violation_max: jax.Array
+
+
 class _Iterate(NamedTuple):
     x: jax.Array
     u: jax.Array
+    point: _Point         # of (x, u)
     y: jax.Array          # the last QP's bound multipliers (flat), the next QP's warm start
     mu: jax.Array
     iteration: jax.Array
     qp_iterations: jax.Array
     status: jax.Array
     stationarity: jax.Array
-    feasibility: jax.Array
     done: jax.Array
 
 
@@ -87,24 +98,23 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     u_lo, u_hi = (jnp.asarray(b) for b in input_bounds(cfg))
     rho = opts.bound_penalty
     steps = jnp.asarray(0.5 ** np.arange(opts.ls_steps))
-    jac = jax.vmap(jax.jacfwd(rk4_step, argnums=(0, 1)), in_axes=(0, 0, None))
+    # the dynamics' Jacobians, and F(x, u) itself as the auxiliary output
+    jac = jax.vmap(jax.jacfwd(lambda x, u: (rk4_step(x, u, cfg.dt),) * 2, argnums=(0, 1), has_aux=True))
 
-    def merit_terms(xs, us):
-        return (objective(xs, us, params, cfg), jnp.sum(jnp.abs(_defects(xs, us, cfg))),
-                jnp.sum(_bound_violation(xs, x_lo, x_hi)))
-
-    def feasibility(xs, us):
-        return jnp.maximum(jnp.max(jnp.abs(_defects(xs, us, cfg))),
-                           jnp.max(_bound_violation(xs, x_lo, x_hi)))
+    def evaluate(xs, us) -> _Point:
+        defects = jnp.abs(_defects(xs, us, cfg))
+        violation = _bound_violation(xs, x_lo, x_hi)
+        return _Point(objective(xs, us, params, cfg), jnp.sum(defects), jnp.sum(violation),
+                      jnp.max(defects), jnp.max(violation))
 
     def iterate(it: _Iterate) -> _Iterate:
         xs, us = it.x, it.u
         model = quadratic_model(xs, us, params, cfg)
-        A, B = jac(xs[:-1], us, cfg.dt)
+        (A, B), F = jac(xs[:-1], us)
         N = us.shape[0]
         sub = box_qp.BoxQP(
             Q=model.Hx, q=model.gx, R=model.Hu, r=model.gu, S=jnp.zeros((N, NU, NX)),
-            A=A, B=B, b=_defects(xs, us, cfg), x_init=params.x0 - xs[0],
+            A=A, B=B, b=F - xs[1:], x_init=params.x0 - xs[0],
             x_lower=x_lo - xs, x_upper=x_hi - xs, x_penalty=jnp.full(xs.shape, rho),
             u_lower=u_lo - us, u_upper=u_hi - us, u_penalty=jnp.full(us.shape, jnp.inf))
         if opts.qp_solver == "active_set":
@@ -122,35 +132,32 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
         # exact-penalty merit line search: backtrack from the full step to the first (the
         # longest) step that satisfies Armijo, or to the shortest step
         mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(step.costate)))
-        J0, c0, v0 = merit_terms(xs, us)
-        slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * c0
-                 + rho * (jnp.sum(_bound_violation(xs + dx, x_lo, x_hi)) - v0))
-        merit0 = J0 + mu * c0 + rho * v0
+        merit = lambda p: p.cost + mu * p.defect_sum + rho * p.violation_sum
+        slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * it.point.defect_sum
+                 + rho * (jnp.sum(_bound_violation(xs + dx, x_lo, x_hi)) - it.point.violation_sum))
 
-        def accepted(k):
-            J, c, v = merit_terms(xs + steps[k] * dx, us + steps[k] * du)
-            merit = J + mu * c + rho * v
-            return merit <= merit0 + 1e-4 * steps[k] * jnp.minimum(slope, 0.0), merit
+        def trial(k):
+            point = evaluate(xs + steps[k] * dx, jnp.clip(us + steps[k] * du, u_lo, u_hi))
+            return merit(point) <= merit(it.point) + 1e-4 * steps[k] * jnp.minimum(slope, 0.0), point
 
-        full_ok, full_merit = accepted(0)
-        k_accepted, _ = jax.lax.while_loop(
+        full_ok, full = trial(0)
+        k, _, point = jax.lax.while_loop(
             lambda c: ~c[1] & (c[0] < opts.ls_steps - 1),
-            lambda c: (c[0] + 1, accepted(c[0] + 1)[0]), (jnp.array(0), full_ok))
-        alpha = steps[k_accepted]
-        x_new, u_new = xs + alpha * dx, jnp.clip(us + alpha * du, u_lo, u_hi)
+            lambda c: (c[0] + 1, *trial(c[0] + 1)), (jnp.array(0), full_ok, full))
+        x_new, u_new = xs + steps[k] * dx, jnp.clip(us + steps[k] * du, u_lo, u_hi)
 
-        feas = feasibility(x_new, u_new)
+        feasible = jnp.maximum(point.defect_max, point.violation_max) <= opts.tol_feas
         finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
-                  & jnp.isfinite(stationarity) & jnp.isfinite(full_merit))
+                  & jnp.isfinite(stationarity) & jnp.isfinite(merit(full)))
         stationary = step.converged & (stationarity <= opts.tol_stat)
-        defects_ok = jnp.max(jnp.abs(_defects(x_new, u_new, cfg))) <= opts.tol_feas
         iteration = it.iteration + 1
         status = jnp.select(
-            [~finite, stationary & (feas <= opts.tol_feas), stationary & defects_ok,
+            [~finite, stationary & feasible, stationary & (point.defect_max <= opts.tol_feas),
              iteration >= opts.max_iter],
             [FAILED, CONVERGED, INFEASIBLE, MAX_ITER], default=MAX_ITER)
-        new = _Iterate(x_new, u_new, step.lam_upper - step.lam_lower, mu, iteration, it.qp_iterations + step.iterations, status,
-                       stationarity, feas, (status != MAX_ITER) | (iteration >= opts.max_iter))
+        new = _Iterate(x_new, u_new, point, step.lam_upper - step.lam_lower, mu, iteration,
+                       it.qp_iterations + step.iterations, status, stationarity,
+                       (status != MAX_ITER) | (iteration >= opts.max_iter))
         # a non-finite step is not taken: keep the last finite iterate
         return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
                             it._replace(status=FAILED, iteration=iteration, done=True))
@@ -158,12 +165,12 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     x0 = jnp.asarray(x_init).at[0].set(params.x0)
     u0 = jnp.clip(jnp.asarray(u_init), u_lo, u_hi)
     y0 = jnp.zeros(x0.size + u0.size) if multipliers is None else multipliers
-    start = _Iterate(x0, u0, y0, jnp.zeros(()), jnp.array(0), jnp.array(0), jnp.array(MAX_ITER),
-                     jnp.array(jnp.inf), feasibility(x0, u0), jnp.array(False))
+    start = _Iterate(x0, u0, evaluate(x0, u0), y0, jnp.zeros(()), jnp.array(0), jnp.array(0),
+                     jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
     final = jax.lax.while_loop(lambda it: ~it.done, iterate, start)
-    return SQPResult(final.x, final.u, objective(final.x, final.u, params, cfg), final.status,
-                     final.iteration, final.qp_iterations, final.stationarity, final.feasibility,
-                     final.y)
+    return SQPResult(final.x, final.u, final.point.cost, final.status, final.iteration,
+                     final.qp_iterations, final.stationarity,
+                     jnp.maximum(final.point.defect_max, final.point.violation_max), final.y)
 
 
 def _shift_stages(a):
