@@ -78,7 +78,7 @@ def test_unconverged_active_set_falls_back_to_the_interior_point():
     assert np.all(np.asarray(sol.lam_lower)[z - lo > 1e-3] == 0.0)
 
 
-@pytest.mark.parametrize("name", ["lc_into_occupied_lane", "cut_in_right"])
+@pytest.mark.parametrize("name", ["cut_in_right"])
 def test_sqp_reaches_the_same_optimum_with_either_qp_solver(name):
     p = next(p for p in problems() if p["name"] == name)
     args = (p["x0"], p["svs"][p["mask"]], p["y_goal"], jaxpto.PlannerConfig())

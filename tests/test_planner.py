@@ -122,6 +122,8 @@ def test_bad_input_raises_value_error_naming_it(pto3, call, match):
     (lambda: jaxpto.PlannerConfig(v_min=30.0), "v_min"),
     (lambda: jaxpto.PlannerConfig(r_a=0.0), "r_a"),
     (lambda: jaxpto.SolverOptions(max_iter=0), "max_iter"),
+    (lambda: jaxpto.SolverOptions(qp_solver="simplex"), "qp_solver must be"),
+    (lambda: jaxpto.SolverOptions(qp_active_set_iter=0), "qp_active_set_iter"),
     (lambda: jaxpto.solve_ocp(X0, SVS, np.nan), "y_goal"),
     (lambda: jaxpto.solve_ocp(X0, SVS, -6.0, init=(np.zeros((3, 5)), np.zeros((50, 2)))), "init"),
 ])
