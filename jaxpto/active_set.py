@@ -65,7 +65,7 @@ class _State(NamedTuple):
     residual: jax.Array
 
 
-def solve(qp: BoxQP, y_init=None, max_iter: int = 8, tol: float = 1e-10,
+def solve(qp: BoxQP, y_init=None, max_iter: int = 12, tol: float = 1e-10,
           fallback_max_iter: int = 40, sigma_scale: float = 1e4) -> QPSolution:
     """Solve the QP to `tol` on the scaled KKT residual (as `qp.solve` measures it).
 
