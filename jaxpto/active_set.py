@@ -60,7 +60,7 @@ class _State(NamedTuple):
     z: jax.Array          # (n,) primal [x.ravel(), u.ravel()]
     y: jax.Array          # (n,) bound multipliers, lam_upper - lam_lower
     costate: jax.Array    # (N, nx)
-    sets: _Sets           # the sets this iterate solved for
+    sets: _Sets           # the sets the next iteration solves for
     iteration: jax.Array
     residual: jax.Array
 
@@ -77,16 +77,14 @@ def solve(qp: BoxQP, y_init=None, max_iter: int = 12, tol: float = 1e-10,
     `iterations` counts both methods.
     """
     nx = qp.q.shape[-1]
-    lower = _flat(qp.x_lower.at[0].set(-jnp.inf), qp.u_lower)
-    upper = _flat(qp.x_upper.at[0].set(jnp.inf), qp.u_upper)
-    rho = _flat(qp.x_penalty, qp.u_penalty)            # +inf: hard bound
+    lower, upper, rho = box_qp.bounds(qp)              # rho +inf: hard bound
     has_lo, has_up = jnp.isfinite(lower), jnp.isfinite(upper)
     lower0, upper0 = jnp.where(has_lo, lower, 0.0), jnp.where(has_up, upper, 0.0)
     rho0 = jnp.where(jnp.isfinite(rho), rho, 0.0)
     curvature = jnp.maximum(jnp.max(jnp.abs(jnp.diagonal(qp.Q, axis1=-2, axis2=-1))),
                             jnp.max(jnp.abs(jnp.diagonal(qp.R, axis1=-2, axis2=-1))))
     sigma = sigma_scale * jnp.maximum(curvature, 1.0)
-    grad_scale = 1.0 + jnp.maximum(jnp.max(jnp.abs(qp.q)), jnp.max(jnp.abs(qp.r)))
+    grad_scale = box_qp.gradient_scale(qp)
     eye_x = jnp.eye(nx, dtype=qp.Q.dtype)
     eye_u = jnp.eye(qp.R.shape[-1], dtype=qp.R.dtype)
 
@@ -126,32 +124,29 @@ def solve(qp: BoxQP, y_init=None, max_iter: int = 12, tol: float = 1e-10,
         return jnp.max(jnp.maximum(primal, dual / grad_scale))
 
     def iterate(st: _State) -> _State:
-        s = jax.tree.map(lambda a, b: jnp.where(st.iteration == 0, a, b),
-                         initial_sets(st.y), next_sets(st.z, st.y, st.sets))
-        act_up, act_lo, vio_up, vio_lo = s
-        active = act_up | act_lo
-        bound = jnp.where(act_up, upper0, lower0)
+        s = st.sets
+        active = s.act_up | s.act_lo
+        bound = jnp.where(s.act_up, upper0, lower0)
         weight = jnp.where(active, sigma, 0.0)
-        linear = (jnp.where(active, st.y - sigma * bound, 0.0)
-                  + jnp.where(vio_up, rho0, 0.0) - jnp.where(vio_lo, rho0, 0.0))
+        violated = jnp.where(s.vio_up, rho0, 0.0) - jnp.where(s.vio_lo, rho0, 0.0)   # its y
+        linear = jnp.where(active, st.y - sigma * bound, 0.0) + violated
         w_x, w_u = _split(qp, weight)
         l_x, l_u = _split(qp, linear)
         x, u, costate = riccati.solve_lq(qp.Q + w_x[:, :, None] * eye_x, qp.q + l_x,
                                          qp.R + w_u[:, :, None] * eye_u, qp.r + l_u,
                                          qp.S, qp.A, qp.B, qp.b, qp.x_init)
         z = _flat(x, u)
-        y = (jnp.where(active, sigma * (z - bound) + st.y, 0.0)
-             + jnp.where(vio_up, rho0, 0.0) - jnp.where(vio_lo, rho0, 0.0))
+        y = jnp.where(active, sigma * (z - bound) + st.y, 0.0) + violated
         res = residual(z, y, s)
         res = jnp.where(jnp.isfinite(res), res, jnp.inf)
-        return _State(z, y, costate, s, st.iteration + 1, res)
+        return _State(z, y, costate, next_sets(z, y, s), st.iteration + 1, res)
 
     n = lower.shape[0]
     y0 = jnp.zeros((n,), qp.q.dtype) if y_init is None else jnp.where(has_lo | has_up, y_init, 0.0)
     z0 = jnp.zeros((n,), qp.q.dtype).at[:nx].set(qp.x_init)
-    none = jnp.zeros((n,), bool)
-    start = _State(z0, y0.at[:nx].set(0.0), jnp.zeros_like(qp.b), _Sets(none, none, none, none),
-                   jnp.array(0), jnp.array(jnp.inf, qp.q.dtype))
+    y0 = y0.at[:nx].set(0.0)
+    start = _State(z0, y0, jnp.zeros_like(qp.b), initial_sets(y0), jnp.array(0),
+                   jnp.array(jnp.inf, qp.q.dtype))
     st = jax.lax.while_loop(lambda st: (st.iteration < max_iter) & (st.residual > tol), iterate, start)
     ok = st.residual <= tol
 

@@ -100,7 +100,8 @@ def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: 
     xs_next, us_next = sqp.shift(result.x, result.u, cfg.dt)
     fresh = cold_memory(xs_next[c, 0], targets, 0.0, cfg)
     failed = (result.status == sqp.FAILED)[:, None, None]
-    multipliers = jnp.where(failed[:, :, 0], 0.0, sqp.shift_multipliers(result.multipliers, cfg.horizon))
+    multipliers = jnp.where(failed[:, :, 0], fresh.multipliers,
+                            sqp.shift_multipliers(result.multipliers, cfg.horizon))
     memory = PlannerMemory(jnp.where(failed, fresh.x, xs_next), jnp.where(failed, fresh.u, us_next),
                            targets[c, 0], multipliers)
     return plan, memory

@@ -112,16 +112,28 @@ def _dynamics_residual(qp: BoxQP, z):
     return _mv(qp.A, x[:-1]) + _mv(qp.B, u) + qp.b - x[1:], qp.x_init - x[0]
 
 
+def bounds(qp: BoxQP):
+    """The bounds flat over z = [x.ravel(), u.ravel()]: (lower (n,), upper (n,), penalty (n,)),
+    those of x_0 removed (x_0 is fixed); +-inf: no bound, penalty +inf: a hard bound."""
+    return (_flat(qp.x_lower.at[0].set(-jnp.inf), qp.u_lower),
+            _flat(qp.x_upper.at[0].set(jnp.inf), qp.u_upper),
+            _flat(qp.x_penalty, qp.u_penalty))
+
+
+def gradient_scale(qp: BoxQP):
+    """1 + the largest gradient entry: the scale of the dual residuals and complementarity."""
+    return 1.0 + jnp.maximum(jnp.max(jnp.abs(qp.q)), jnp.max(jnp.abs(qp.r)))
+
+
 def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, skip=False) -> QPSolution:
     """Solve the QP to tolerance `tol` on the scaled KKT residual (at most `max_iter` IPM
     iterations). z_init: optional flat initial primal (default: zero). skip: a traced bool;
     where True no iteration is taken (for a caller that already has the solution: under
     vmap the loop then runs only for the lanes that need it)."""
     nx = qp.q.shape[-1]
-    bound = jnp.stack([_flat(qp.x_lower.at[0].set(-jnp.inf), qp.u_lower),
-                       _flat(qp.x_upper.at[0].set(jnp.inf), qp.u_upper)])
+    lower, upper, penalty = bounds(qp)
+    bound = jnp.stack([lower, upper])
     sign = jnp.array([[1.0], [-1.0]], bound.dtype)    # bound constraint g = sign (z - bound) >= 0
-    penalty = _flat(qp.x_penalty, qp.u_penalty)
     has = jnp.isfinite(bound)                           # (2, n)
     soft = jnp.isfinite(penalty)
     has_soft = has & soft
@@ -129,7 +141,7 @@ def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, skip=F
     bound0 = jnp.where(has, bound, 0.0)
     fixed_x0 = jnp.zeros_like(penalty, bool).at[:nx].set(True)
 
-    grad_scale = 1.0 + jnp.maximum(jnp.max(jnp.abs(qp.q)), jnp.max(jnp.abs(qp.r)))
+    grad_scale = gradient_scale(qp)
     n_compl = jnp.maximum(jnp.sum(has), 1)
 
     # The reductions below first combine the two sides (and the residuals) element-wise, so

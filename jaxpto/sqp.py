@@ -37,9 +37,8 @@ STATUS_NAMES = ("converged", "max_iter", "failed", "infeasible")
 class SQPResult(NamedTuple):
     """x (N+1, 5), u (N, 2): the solution; cost: J; status: int code; iterations: SQP
     iterations; qp_iterations: QP iterations (active-set and interior-point), all QPs
-    together; stationarity:
-    scaled Lagrangian gradient of the last QP's linearisation point; feasibility: max
-    defect or state-bound violation of (x, u); multipliers: the last QP's bound multipliers
+    together; stationarity: scaled Lagrangian gradient of the last QP's linearisation point;
+    feasibility: max defect or state-bound violation of (x, u); multipliers: the last QP's bound multipliers
     (lam_upper - lam_lower), flat ((N+1) 5 + N 2,) over [x.ravel(), u.ravel()], the warm
     start of the next solve (`shift`)."""
 
@@ -63,6 +62,10 @@ class _Point(NamedTuple):
     violation_sum: jax.Array
     defect_max: jax.Array
     violation_max: jax.Array
+
+    @property
+    def feasibility(self):
+        return jnp.maximum(self.defect_max, self.violation_max)
 
 
 class _Iterate(NamedTuple):
@@ -146,7 +149,7 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
             lambda c: (c[0] + 1, *trial(c[0] + 1)), (jnp.array(0), full_ok, full))
         x_new, u_new = xs + steps[k] * dx, jnp.clip(us + steps[k] * du, u_lo, u_hi)
 
-        feasible = jnp.maximum(point.defect_max, point.violation_max) <= opts.tol_feas
+        feasible = point.feasibility <= opts.tol_feas
         finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
                   & jnp.isfinite(stationarity) & jnp.isfinite(merit(full)))
         stationary = step.converged & (stationarity <= opts.tol_stat)
@@ -169,8 +172,7 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
                      jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
     final = jax.lax.while_loop(lambda it: ~it.done, iterate, start)
     return SQPResult(final.x, final.u, final.point.cost, final.status, final.iteration,
-                     final.qp_iterations, final.stationarity,
-                     jnp.maximum(final.point.defect_max, final.point.violation_max), final.y)
+                     final.qp_iterations, final.stationarity, final.point.feasibility, final.y)
 
 
 def _shift_stages(a):
