@@ -17,12 +17,14 @@ This module knows nothing about cars.
 
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from . import riccati
+from .batching import when_any
 from .riccati import _mv, _t
 
 
@@ -127,9 +129,17 @@ def gradient_scale(qp: BoxQP):
 
 def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, skip=False) -> QPSolution:
     """Solve the QP to tolerance `tol` on the scaled KKT residual (at most `max_iter` IPM
-    iterations). z_init: optional flat initial primal (default: zero). skip: a traced bool;
-    where True no iteration is taken (for a caller that already has the solution: under
-    vmap the loop then runs only for the lanes that need it)."""
+    iterations). z_init: optional flat initial primal (default: zero). skip: a traced bool,
+    for a caller that may already have the solution: where True nothing is computed and the
+    result is all zeros (not converged). Under vmap the method then runs only if some lane
+    needs it (`batching.when_any`), and its loop only until those lanes have converged."""
+    z0 = jnp.zeros(qp.q.size + qp.r.size, qp.q.dtype) if z_init is None else z_init
+    if skip is False:
+        return _solve(qp, z0, False, max_iter, tol)
+    return when_any(~jnp.asarray(skip), partial(_solve, max_iter=max_iter, tol=tol), qp, z0, skip)
+
+
+def _solve(qp: BoxQP, z0, skip, max_iter: int, tol: float) -> QPSolution:
     nx = qp.q.shape[-1]
     lower, upper, penalty = bounds(qp)
     bound = jnp.stack([lower, upper])
@@ -220,7 +230,6 @@ def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, skip=F
         return jax.tree.map(lambda a, b: jnp.where(accept, a, b), new, st._replace(
             iteration=new.iteration, stalled=True, r_d=new.r_d, r_dyn=new.r_dyn, r_x0=new.r_x0, mu=new.mu))
 
-    z0 = jnp.zeros_like(penalty) if z_init is None else z_init
     z0 = z0.at[:nx].set(qp.x_init)
     g0 = sign * (z0 - bound0)
     state = with_residuals(_State(

@@ -1,0 +1,29 @@
+"""Test-session set-up: one persistent XLA compilation cache for the whole session.
+
+Many tests, the notebooks and the command-line tests (subprocesses) compile the same
+programs (a closed-loop episode of the paper's scenario, a planner step, ...). JAX's
+persistent compilation cache, in a fresh directory per session, lets every process after
+the first load them instead of compiling again. The environment variable reaches the
+subprocesses and notebook kernels; `jax.config` covers this process, whatever imported jax
+first. A directory given by the caller (JAX_COMPILATION_CACHE_DIR) is used as it is.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxpto-tests-xla-cache-")
+
+import jax  # noqa: E402  (after the environment is set)
+
+jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+
+
+def pytest_sessionfinish(session, exitstatus):
+    # under pytest-xdist the workers share the controller's directory: the controller removes it
+    if _OWN_CACHE and not hasattr(session.config, "workerinput"):
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)
