@@ -47,12 +47,12 @@ def problems(B: int, cfg: jaxpto.PlannerConfig):
     return params, xs, us
 
 
-@partial(jax.jit, static_argnames=("cfg", "opts"))
+@partial(jaxpto.jit, static_argnames=("cfg", "opts"))
 def solve_sqp(params, xs, us, cfg, opts):
     return jax.vmap(sqp.solve, in_axes=(0, 0, 0, None, None))(params, xs, us, cfg, opts)
 
 
-@partial(jax.jit, static_argnames=("cfg", "steps"))
+@partial(jaxpto.jit, static_argnames=("cfg", "steps"))
 def solve_adam(params, us, cfg, steps: int):
     """Projected Adam on J(rollout(u)) + penalty * state-bound violation^2."""
     lo, hi = (jnp.asarray(b) for b in state_bounds(cfg))

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import sqp
+from .compile import jit
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams
 from .guesses import initial_guesses
@@ -55,7 +56,7 @@ def best_start(result: sqp.SQPResult):
     return jnp.where(jnp.isfinite(jnp.min(converged)), jnp.argmin(converged), jnp.argmin(usable))
 
 
-@partial(jax.jit, static_argnames=("cfg", "opts"))
+@partial(jit, static_argnames=("cfg", "opts"))
 def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts):
     params = ocp_params(x0, svs, y_goal, v_ref, cfg)
     if xs is None:

@@ -16,6 +16,7 @@ import numpy as np
 
 from . import candidates as candidate_sets
 from . import sqp
+from .compile import jit
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams
 from .decision import decide
@@ -107,7 +108,7 @@ def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: 
     return plan, memory
 
 
-_plan_step_jit = jax.jit(plan_step, static_argnames=("cfg", "opts"))
+_plan_step_jit = jit(plan_step, static_argnames=("cfg", "opts"))
 
 
 class Planner:

@@ -25,6 +25,7 @@ from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 import jaxpto
+from jaxpto.compile import jit
 from jaxpto.config import PlannerConfig, SolverOptions
 from jaxpto.planner import cold_memory
 from jaxpto.sqp import FAILED
@@ -127,8 +128,8 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
     def one(scenario):
         return episode_summary(scenario, targets, planner.cfg, planner.options, traffic_params)
 
-    program = jax.jit(jax.shard_map(jax.vmap(one), mesh=mesh, in_specs=PartitionSpec(AXIS),
-                                    out_specs=PartitionSpec(AXIS), check_vma=False))
+    program = jit(jax.shard_map(jax.vmap(one), mesh=mesh, in_specs=PartitionSpec(AXIS),
+                          out_specs=PartitionSpec(AXIS), check_vma=False))
 
     def to_devices(host_chunk):
         return jax.tree.map(lambda a: jax.make_array_from_callback(a.shape, sharding, lambda i: a[i]),

@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxpto
+from jaxpto.compile import jit
 from jaxpto.config import PlannerConfig, SolverOptions
 from jaxpto.model import rk4_step
 from jaxpto.planner import plan_step
@@ -76,7 +77,7 @@ def simulate(scenario: Scenario, targets, memory, cfg: PlannerConfig, opts: Solv
     return steps, ego, traffic_state.svs
 
 
-_simulate_jit = jax.jit(simulate, static_argnames=("cfg", "opts", "traffic_params"))
+_simulate_jit = jit(simulate, static_argnames=("cfg", "opts", "traffic_params"))
 _compiled: dict = {}   # (static args, shapes) -> compiled episode, so reruns skip compilation
 
 

@@ -1,0 +1,19 @@
+"""How jaxpto's programs are compiled: `jit` is `jax.jit` with the XLA options they run best with.
+
+XLA's CPU backend hands some fusions, among them the small matrix reductions of the Riccati
+recursion (5x5 products under vmap, one call per stage), to the YNNPACK library. For these
+shapes its own loops are faster: with YNNPACK fusions off, one 3-iteration SQP solve of 1024
+candidates takes 725 ms instead of 1229 ms on 2 CPU cores (benchmarks/batch.py), with the
+same iterates. The options are CPU options; other backends ignore them.
+"""
+
+from __future__ import annotations
+
+import jax
+
+COMPILER_OPTIONS = {"xla_cpu_experimental_ynn_fusion_type": ""}   # no YNNPACK fusions
+
+
+def jit(fun, **kwargs):
+    """`jax.jit(fun, **kwargs)` compiled with `COMPILER_OPTIONS`."""
+    return jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
