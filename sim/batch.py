@@ -128,8 +128,15 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
     def one(scenario):
         return episode_summary(scenario, targets, planner.cfg, planner.options, traffic_params)
 
-    program = jit(jax.shard_map(jax.vmap(one), mesh=mesh, in_specs=PartitionSpec(AXIS),
-                          out_specs=PartitionSpec(AXIS), check_vma=False))
+    def device_share(scenarios):
+        """The device's share of the chunk. One scenario is run unbatched: under a vmap, even
+        of size 1, the planner's batch-level conds (`jaxpto.batching`) become selects."""
+        if size // n_dev > 1:
+            return jax.vmap(one)(scenarios)
+        return jax.tree.map(lambda a: a[None], one(jax.tree.map(lambda a: a[0], scenarios)))
+
+    program = jit(jax.shard_map(device_share, mesh=mesh, in_specs=PartitionSpec(AXIS),
+                                out_specs=PartitionSpec(AXIS), check_vma=False))
 
     def to_devices(host_chunk):
         return jax.tree.map(lambda a: jax.make_array_from_callback(a.shape, sharding, lambda i: a[i]),
