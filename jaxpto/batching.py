@@ -27,8 +27,9 @@ def when_any(active, fn, *args):
     """
 
     def select(active, *args):
-        return jax.tree.map(lambda a, z: jnp.where(active.reshape(active.shape + (1,) * (a.ndim - active.ndim)), a, z),
-                            jax.vmap(fn)(*args), _zeros(jax.vmap(fn), *args))
+        """fn on every lane, zeros on the inactive ones; active (lanes,)."""
+        lanes = lambda a: active.reshape(active.shape + (1,) * (a.ndim - 1))
+        return jax.tree.map(lambda a: jnp.where(lanes(a), a, jnp.zeros_like(a)), jax.vmap(fn)(*args))
 
     @jax.custom_batching.custom_vmap
     def run(active, *args):

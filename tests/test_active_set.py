@@ -78,6 +78,22 @@ def test_unconverged_active_set_falls_back_to_the_interior_point():
     assert np.all(np.asarray(sol.lam_lower)[z - lo > 1e-3] == 0.0)
 
 
+def test_batched_lanes_with_and_without_fallback_equal_their_own_solves():
+    # lane 0 warm-started at its solution (no fallback), lane 1 cold and capped (falls back):
+    # the fallback then runs for the batch, and each lane still gets its own solution
+    warm_qp, cold_qp = random_qp(1), random_qp(2)
+    exact = solve(warm_qp, None, max_iter=1, tol=1e-11, fallback_max_iter=60)
+    qps = jax.tree.map(lambda a, b: jnp.stack([a, b]), warm_qp, cold_qp)
+    y = jnp.stack([multipliers(exact), jnp.zeros_like(multipliers(exact))])
+    batched = jax.jit(jax.vmap(lambda qp, y: active_set.solve(qp, y, 2, 1e-10, 60)))(qps, y)
+    for lane, (qp, y_lane) in enumerate([(warm_qp, y[0]), (cold_qp, None)]):
+        own = solve(qp, y_lane, max_iter=2, tol=1e-10, fallback_max_iter=60)
+        assert bool(batched.converged[lane]) and int(batched.iterations[lane]) == int(own.iterations)
+        np.testing.assert_allclose(batched.u[lane], own.u, atol=1e-9)
+        np.testing.assert_allclose(batched.x[lane], own.x, atol=1e-9)
+    assert int(batched.iterations[0]) == 1 and int(batched.iterations[1]) > 2
+
+
 @pytest.mark.parametrize("name", ["cut_in_right"])
 def test_sqp_reaches_the_same_optimum_with_either_qp_solver(name):
     p = next(p for p in problems() if p["name"] == name)
