@@ -129,8 +129,7 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
         # stationarity: at the QP solution grad_z L(current; QP multipliers) = -H dz
         H_dz = jnp.concatenate([jnp.einsum("kij,kj->ki", model.Hx, dx).ravel(),
                                 jnp.einsum("kij,kj->ki", model.Hu, du).ravel()])
-        grad_scale = 1.0 + jnp.maximum(jnp.max(jnp.abs(model.gx)), jnp.max(jnp.abs(model.gu)))
-        stationarity = jnp.max(jnp.abs(H_dz)) / grad_scale
+        stationarity = jnp.max(jnp.abs(H_dz)) / box_qp.gradient_scale(sub)
 
         # exact-penalty merit line search: backtrack from the full step to the first (the
         # longest) step that satisfies Armijo, or to the shortest step
