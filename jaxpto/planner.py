@@ -78,7 +78,7 @@ def cold_memory(x, targets, y_prev, cfg: PlannerConfig) -> PlannerMemory:
     """Initial warm starts: a 3 s lateral move to each candidate's goal at the current speed."""
     speed = jnp.maximum(x[3], 1.0)
     xs, us = jax.vmap(lambda y: lateral_move(x, y, speed, 3.0, cfg))(targets[:, 0])
-    multipliers = jnp.zeros((targets.shape[0], xs.shape[1] * NX + us.shape[1] * NU))
+    multipliers = jnp.zeros((targets.shape[0], sqp.n_multipliers(cfg.horizon)))
     return PlannerMemory(xs, us, jnp.asarray(y_prev, jnp.float64), multipliers)
 
 
@@ -165,7 +165,7 @@ class Planner:
             raise ValueError(f"memory must be the PlannerMemory from Planner.init/step, got {type(memory).__name__}")
         B, N = self.n_candidates, self.cfg.horizon
         for name, shape in (("x", (B, N + 1, NX)), ("u", (B, N, NU)), ("y_prev", ()),
-                            ("multipliers", (B, (N + 1) * NX + N * NU))):
+                            ("multipliers", (B, sqp.n_multipliers(N)))):
             if tuple(np.shape(getattr(memory, name))) != shape:
                 raise ValueError(f"memory.{name} has shape {np.shape(getattr(memory, name))}, "
                                  f"expected {shape} for this planner")

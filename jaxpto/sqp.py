@@ -187,6 +187,11 @@ def shift(xs, us, dt: float):
     return jnp.concatenate([xs[..., 1:, :], x_last[..., None, :]], axis=-2), _shift_stages(us)
 
 
+def n_multipliers(horizon: int) -> int:
+    """Length of the flat bound multipliers (`SQPResult.multipliers`): (N+1) 5 + N 2."""
+    return (horizon + 1) * NX + horizon * NU
+
+
 def shift_multipliers(multipliers, horizon: int):
     """The bound multipliers shifted like the plan (`shift`): (..., (N+1) 5 + N 2) -> same."""
     n_x = (horizon + 1) * NX
