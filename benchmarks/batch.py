@@ -34,6 +34,8 @@ from jaxpto.guesses import lateral_move
 from jaxpto.model import input_bounds, rk4_step, state_bounds
 from jaxpto.ocp import ocp_params
 
+jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceable internals (jaxpto.precision)
+
 
 def problems(B: int, cfg: jaxpto.PlannerConfig):
     """B candidate OCPs (OCPParams with a leading B axis) and their cold guesses."""

@@ -22,6 +22,8 @@ import jaxpto
 import sim
 from jaxpto.planner import PLANNER_OPTIONS
 
+jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceable internals (jaxpto.precision)
+
 MODES = {"default": PLANNER_OPTIONS, "real-time": jaxpto.SolverOptions.real_time(),
          "converged": jaxpto.SolverOptions()}
 COLUMNS = ("e_mean", "e_max", "S_min", "d_min", "collisions", "P_safe", "A_mean", "L_long", "P_LC")
@@ -57,7 +59,7 @@ def main(argv=None):
                 m = sim.episode_metrics(log)
                 means[mode].append([m[c] for c in COLUMNS])
                 print(f"| {name.upper()} | {label} | {mode} | " + " | ".join(f"{m[c]:.3f}" for c in COLUMNS)
-                      + f" | {np.mean(log.steps.iterations):.2f} |", flush=True)
+                      + f" | {np.mean(log.info.iterations):.2f} |", flush=True)
         for mode, rows in means.items():
             print(f"| {name.upper()} | **mean** | {mode} | "
                   + " | ".join(f"{v:.3f}" for v in np.mean(rows, axis=0)) + " | |")

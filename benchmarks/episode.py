@@ -17,6 +17,8 @@ import numpy as np
 import jaxpto
 import sim
 
+jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceable internals (jaxpto.precision)
+
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -34,6 +34,8 @@ from jaxpto.sqp import shift
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
 from reference_ipopt import IpoptOCP, default_params  # noqa: E402
 
+jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceable internals (jaxpto.precision)
+
 MODES = {
     "default": None,
     "real-time": jaxpto.SolverOptions.real_time(),
@@ -45,7 +47,7 @@ def record_problems(n_steps: int):
     """(ego (K, 5), svs (K, n, 4)) at every step of a PTO6 closed-loop episode."""
     scenario = sim.paper_scenario()
     log = sim.run_episode(scenario, jaxpto.Planner(jaxpto.PlannerConfig(), "pto6"), time_steps=False)
-    return log.steps.ego[:n_steps], log.steps.svs[:n_steps]
+    return log.ego[:-1][:n_steps], log.svs[:-1][:n_steps]
 
 
 def time_planner(planner: jaxpto.Planner, ego, svs, cold: bool = False):

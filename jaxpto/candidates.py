@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from .config import PlannerConfig
@@ -46,8 +44,3 @@ def resolve(candidates, cfg: PlannerConfig) -> np.ndarray:
     if np.any(table[:, 1] < cfg.v_min) or np.any(table[:, 1] > cfg.v_max):
         raise ValueError(f"candidate v_ref outside the speed bounds [{cfg.v_min}, {cfg.v_max}]")
     return table
-
-
-def nearest_lane(py: float, cfg: PlannerConfig) -> float:
-    """The lane centre nearest to the lateral position py (m)."""
-    return min(cfg.lanes, key=lambda y: (abs(y - py), y)) if math.isfinite(py) else cfg.lanes[0]

@@ -2,10 +2,8 @@
 
 XLA's CPU backend hands some fusions, among them the small matrix reductions of the Riccati
 recursion (5x5 products under vmap, one call per stage), to the YNNPACK library. For these
-shapes its own loops are faster: with YNNPACK fusions off, one 3-iteration SQP solve of 1024
-candidates takes 725 ms instead of 1229 ms on 2 CPU cores (benchmarks/batch.py), with the
-same iterates. The options are fields of XLA's DebugOptions, which every backend accepts,
-and only the CPU backend reads (not yet run on a GPU here: none was at hand).
+shapes its own loops are faster, with the same iterates (README, "Benchmarks"). The options
+are fields of XLA's DebugOptions, which every backend accepts and only the CPU backend reads.
 """
 
 from __future__ import annotations

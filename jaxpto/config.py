@@ -16,8 +16,17 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
+from .road import LANES
 from .validation import as_floats, check_nonnegative, check_positive
+
+
+class Ellipse(NamedTuple):
+    """The safety barrier's ellipse: semi-axes a along x and b along y (m)."""
+
+    a: float
+    b: float
 
 
 @dataclass(frozen=True)
@@ -56,7 +65,7 @@ class PlannerConfig:
     a_max: float = 3.0
     omega_dot_max: float = 2.0
     # candidates and decision (§6)
-    lanes: tuple[float, ...] = (-10.0, -6.0, -2.0)
+    lanes: tuple[float, ...] = LANES
     eval_weights: tuple[float, float, float, float] = (2500.0, 150.0, 100.0, 100.0)
     n_c: int = 10
     eval_gamma: float = 40.0
@@ -107,6 +116,11 @@ class PlannerConfig:
             raise ValueError(f"eval_weights must be 4 non-negative numbers, got {self.eval_weights!r}")
         object.__setattr__(self, "eval_weights", weights)
 
+    @property
+    def ellipse(self) -> Ellipse:
+        """The barrier's semi-axes (ell_a, ell_b)."""
+        return Ellipse(self.ell_a, self.ell_b)
+
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with some parameters changed (validated again)."""
         return dataclasses.replace(self, **changes)
@@ -119,8 +133,10 @@ class SolverOptions:
     max_iter       SQP iteration cap.
     tol_stat       stationarity tolerance: ||grad_z L||_inf / (1 + ||grad J||_inf).
     tol_feas       feasibility tolerance on dynamics defects and bound violations.
-    qp_solver      "active_set": the warm-started active-set method of `active_set`, with the
-                   interior point as its fallback; "interior_point": the interior point alone.
+    qp_solver      "active_set": the warm-started active-set method (`active_set`);
+                   "interior_point": the interior point alone (`interior_point`).
+    qp_fallback    what solves a QP the active-set method has not solved: "interior_point"
+                   or None (the SQP then takes the active-set method's last iterate).
     qp_active_set_iter  active-set iteration cap of each QP before the fallback.
     qp_max_iter    interior-point iteration cap of each QP.
     qp_tol         QP tolerance on its scaled KKT residuals and complementarity.
@@ -133,6 +149,7 @@ class SolverOptions:
     tol_stat: float = 1e-6
     tol_feas: float = 1e-9
     qp_solver: str = "active_set"
+    qp_fallback: str | None = "interior_point"
     qp_active_set_iter: int = 12
     qp_max_iter: int = 40
     qp_tol: float = 1e-9
@@ -147,6 +164,8 @@ class SolverOptions:
     def __post_init__(self) -> None:
         if self.qp_solver not in ("active_set", "interior_point"):
             raise ValueError(f"qp_solver must be 'active_set' or 'interior_point', got {self.qp_solver!r}")
+        if self.qp_fallback not in ("interior_point", None):
+            raise ValueError(f"qp_fallback must be 'interior_point' or None, got {self.qp_fallback!r}")
         for name in ("max_iter", "qp_active_set_iter", "qp_max_iter", "ls_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .config import PlannerConfig
+from .config import Ellipse, PlannerConfig
 from .model import NX, PX, PY
 
 H_FLOOR = -1.0 + 1e-6   # H is evaluated at max(h, H_FLOOR): finite when centres coincide
@@ -35,14 +35,15 @@ class OCPParams(NamedTuple):
     v_ref: jax.Array
 
 
-def barrier(position, svs, cfg: PlannerConfig):
+def barrier(position, svs, ellipse: Ellipse):
     """h = (px - ox)^2 / a^2 + (py - oy)^2 / b^2 - 1 (dimensionless).
 
-    position (..., >=2) the EV's [px, py, ...]; svs (..., 4) -> h (...) broadcast.
+    position (..., >=2) the EV's [px, py, ...]; svs (..., >=2) [ox, oy, ...] -> h (...)
+    broadcast; ellipse: the semi-axes (a, b) in m (`PlannerConfig.ellipse`).
     """
     dx = position[..., PX] - svs[..., 0]
     dy = position[..., PY] - svs[..., 1]
-    return (dx / cfg.ell_a) ** 2 + (dy / cfg.ell_b) ** 2 - 1.0
+    return (dx / ellipse.a) ** 2 + (dy / ellipse.b) ** 2 - 1.0
 
 
 def safety_measure(h, cfg: PlannerConfig):
@@ -82,7 +83,7 @@ def _input_weights(cfg: PlannerConfig):
 
 def safety_cost(xs, p: OCPParams, cfg: PlannerConfig):
     """Per-stage safety cost sum_i mask_i w_k H(h_ik) for stages 0..N-1: xs (N+1, 5) -> (N,)."""
-    h = barrier(xs[:-1, None, :], p.svs[:-1], cfg)                    # (N, M)
+    h = barrier(xs[:-1, None, :], p.svs[:-1], cfg.ellipse)            # (N, M)
     per_sv = jnp.where(p.mask[None, :], safety_measure(h, cfg), 0.0)
     return safety_weights(cfg) * jnp.sum(per_sv, axis=-1)
 
@@ -115,7 +116,7 @@ def quadratic_model(xs, us, p: OCPParams, cfg: PlannerConfig) -> QuadraticModel:
     gu = 2.0 * wu * us
     Hu = jnp.broadcast_to(2.0 * jnp.diag(wu), us.shape + (2,))
 
-    h = barrier(xs[:-1, None, :], p.svs[:-1], cfg)                    # (N, M)
+    h = barrier(xs[:-1, None, :], p.svs[:-1], cfg.ellipse)            # (N, M)
     dH = jax.vmap(jax.vmap(jax.grad(lambda t: safety_measure(t, cfg))))(h)
     d2H = jax.vmap(jax.vmap(jax.grad(jax.grad(lambda t: safety_measure(t, cfg)))))(h)
     w = safety_weights(cfg)[:, None] * p.mask[None, :]                # (N, M)

@@ -51,21 +51,25 @@ def normalise(costs, admissible):
     return jnp.where(span > 0, (costs - lo) / jnp.where(span > 0, span, 1.0), 0.0)
 
 
-def decide(xs, us, y_goals, y_prev, svs_pred, mask, cfg: PlannerConfig) -> Decision:
+def decide(xs, us, y_goals, y_prev, svs_pred, mask, cfg: PlannerConfig, usable=None) -> Decision:
     """Choose among B candidate trajectories.
 
     xs (B, N+1, 5), us (B, N, 2), y_goals (B,), y_prev () the previous chosen goal,
-    svs_pred (N+1, M, 4) predicted perceived SVs, mask (M,).
-    Admissible: h(x_1, o_1) >= 0 against every perceived SV. If none is, the candidate with
-    the largest minimum h over the horizon is chosen and no_safe_candidate is set.
+    svs_pred (N+1, M, 4) predicted perceived SVs, mask (M,); usable: optional (B,) bool,
+    False for a candidate whose solve failed (default all usable).
+    Admissible: usable, and h(x_1, o_1) >= 0 against every perceived SV. If none is, the usable
+    candidate with the largest minimum h over the horizon is chosen (any candidate if none is
+    usable) and no_safe_candidate is set.
     """
-    h = barrier(xs[:, 1:, None, :], svs_pred[None, 1:], cfg)            # (B, N, M)
+    usable = jnp.ones(xs.shape[0], bool) if usable is None else usable
+    h = barrier(xs[:, 1:, None, :], svs_pred[None, 1:], cfg.ellipse)     # (B, N, M)
     h = jnp.where(mask, h, jnp.inf)
-    admissible = jnp.all(h[:, 0] >= 0.0, axis=-1)
+    admissible = jnp.all(h[:, 0] >= 0.0, axis=-1) & usable
     min_h = jnp.min(h, axis=(1, 2), initial=jnp.inf)
     costs = jax.vmap(sub_costs, in_axes=(0, 0, 0, None, None))(xs, us, y_goals, y_prev, cfg)
     score = normalise(costs, admissible) @ jnp.asarray(cfg.eval_weights)
     score = jnp.where(admissible, score, jnp.inf)
     no_safe = ~jnp.any(admissible)
-    choice = jnp.where(no_safe, jnp.argmax(min_h), jnp.argmin(score))
+    fallback = jnp.where(jnp.any(usable), jnp.where(usable, min_h, -jnp.inf), min_h)
+    choice = jnp.where(no_safe, jnp.argmax(fallback), jnp.argmin(score))
     return Decision(choice, admissible, score, costs, min_h, no_safe)

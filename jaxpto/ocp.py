@@ -22,6 +22,7 @@ from .costs import OCPParams
 from .guesses import initial_guesses
 from .model import NU, NX, predict_svs
 from .perception import perceive
+from .precision import in_float64
 from .validation import as_array, as_scalar
 
 
@@ -66,6 +67,7 @@ def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts):
     return result, best_start(result)
 
 
+@in_float64
 def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, init=None,
               options: SolverOptions | None = None) -> OCPSolution:
     """Solve one candidate's OCP to convergence.

@@ -2,12 +2,14 @@
 
 `Planner(cfg, candidates).step(memory, x, svs)` validates its input and calls one jitted
 program; `Planner.step_fn` is the same step as a pure, traceable function of pytrees, for
-use inside `lax.scan` (the closed-loop simulator). The memory (every candidate's warm
+use inside your own `jit` / `lax.scan` / `vmap`; `Planner.policy()` is the planner as a
+`jaxpto.policy.Policy`, the form the simulators take. The memory (every candidate's warm
 start and the previous goal) is a pytree.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -23,26 +25,28 @@ from .decision import decide
 from .guesses import lateral_move
 from .model import NU, NX, predict_svs
 from .perception import perceive
+from .precision import in_float64
+from .qp import StageVectors, zero_multipliers
+from .road import nearest_lane_centre
 from .validation import as_array
 
 # The planner's default: warm-started SQP capped at five iterations per control step, QPs to
 # 1e-8 by the active-set method warm-started from the previous multipliers (its fallback, the
-# interior point, capped at 15 iterations). Cheaper settings change the closed loop: with
-# 2 or 3 SQP iterations PTO1 no longer stays behind the slow centre lane as it does when every
-# step converges, and with QPs to 1e-6 PTO3 switches back more often (P_LC 97.5 %);
-# benchmarks/closed_loop_modes.py compares the modes.
+# interior point, capped at 15 iterations). Why five: README, "Why the default step does five
+# SQP iterations"; benchmarks/closed_loop_modes.py compares the modes in closed loop.
 PLANNER_OPTIONS = SolverOptions(max_iter=5, qp_tol=1e-8, qp_max_iter=15)
 
 
 class PlannerMemory(NamedTuple):
     """What the planner carries between steps: x (B, N+1, 5), u (B, N, 2) every
     candidate's warm start; y_prev () the previous chosen lateral goal (m); multipliers
-    (B, (N+1) 5 + N 2) every candidate's bound multipliers, the warm start of its first QP."""
+    (StageVectors x (B, N+1, 5), u (B, N, 2)) every candidate's bound multipliers, the warm
+    start of its first QP."""
 
     x: jax.Array
     u: jax.Array
     y_prev: jax.Array
-    multipliers: jax.Array
+    multipliers: StageVectors
 
 
 class Plan(NamedTuple):
@@ -50,7 +54,8 @@ class Plan(NamedTuple):
 
     u0 (2,) input to apply; choice () chosen candidate; y_goal, v_ref () its target;
     x (B, N+1, 5), u (B, N, 2) every candidate's trajectory; status (B,) int codes
-    (`jaxpto.STATUS_NAMES`); iterations (B,); cost (B,) J; admissible (B,); score (B,)
+    (`jaxpto.STATUS_NAMES`); iterations (B,) SQP iterations; qp_iterations (B,) QP
+    iterations of all its QPs; cost (B,) J; admissible (B,); score (B,)
     evaluation (inf if not admissible); sub_costs (B, 4); min_h (B,); no_safe_candidate ();
     perceived (M, 4), perceived_mask (M,), perceived_index (M,) the SVs planned against.
     """
@@ -63,6 +68,7 @@ class Plan(NamedTuple):
     u: jax.Array
     status: jax.Array
     iterations: jax.Array
+    qp_iterations: jax.Array
     cost: jax.Array
     admissible: jax.Array
     score: jax.Array
@@ -78,7 +84,7 @@ def cold_memory(x, targets, y_prev, cfg: PlannerConfig) -> PlannerMemory:
     """Initial warm starts: a 3 s lateral move to each candidate's goal at the current speed."""
     speed = jnp.maximum(x[3], 1.0)
     xs, us = jax.vmap(lambda y: lateral_move(x, y, speed, 3.0, cfg))(targets[:, 0])
-    multipliers = jnp.zeros((targets.shape[0], sqp.n_multipliers(cfg.horizon)))
+    multipliers = jax.vmap(lambda _: zero_multipliers(cfg.horizon, NX, NU))(targets[:, 0])
     return PlannerMemory(xs, us, jnp.asarray(y_prev, jnp.float64), multipliers)
 
 
@@ -91,24 +97,48 @@ def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: 
     params = OCPParams(x, svs_pred, mask, targets[:, 0], targets[:, 1])
     solve = jax.vmap(sqp.solve, in_axes=(OCPParams(None, None, None, 0, 0), 0, 0, None, None, 0))
     result = solve(params, memory.x, memory.u, cfg, opts, memory.multipliers)
-    decision = decide(result.x, result.u, targets[:, 0], memory.y_prev, svs_pred, mask, cfg)
+    failed = result.status == sqp.FAILED
+    decision = decide(result.x, result.u, targets[:, 0], memory.y_prev, svs_pred, mask, cfg, ~failed)
     c = decision.choice
-    plan = Plan(result.u[c, 0], c, targets[c, 0], targets[c, 1], result.x, result.u,
-                result.status, result.iterations, result.cost, decision.admissible,
-                decision.score, decision.sub_costs, decision.min_h, decision.no_safe_candidate,
-                perceived, mask, index)
+    plan = Plan(u0=result.u[c, 0], choice=c, y_goal=targets[c, 0], v_ref=targets[c, 1],
+                x=result.x, u=result.u, status=result.status, iterations=result.iterations,
+                qp_iterations=result.qp_iterations, cost=result.cost, admissible=decision.admissible,
+                score=decision.score, sub_costs=decision.sub_costs, min_h=decision.min_h,
+                no_safe_candidate=decision.no_safe_candidate, perceived=perceived,
+                perceived_mask=mask, perceived_index=index)
     # warm starts: each candidate's own solution shifted; a failed one starts afresh
     xs_next, us_next = sqp.shift(result.x, result.u, cfg.dt)
     fresh = cold_memory(xs_next[c, 0], targets, 0.0, cfg)
-    failed = (result.status == sqp.FAILED)[:, None, None]
-    multipliers = jnp.where(failed[:, :, 0], fresh.multipliers,
-                            sqp.shift_multipliers(result.multipliers, cfg.horizon))
-    memory = PlannerMemory(jnp.where(failed, fresh.x, xs_next), jnp.where(failed, fresh.u, us_next),
-                           targets[c, 0], multipliers)
+    restart = lambda cold, warm: jnp.where(failed.reshape(failed.shape + (1,) * (warm.ndim - 1)), cold, warm)
+    warm = PlannerMemory(xs_next, us_next, targets[c, 0], sqp.shift_multipliers(result.multipliers))
+    memory = warm._replace(x=restart(fresh.x, warm.x), u=restart(fresh.u, warm.u),
+                           multipliers=jax.tree.map(restart, fresh.multipliers, warm.multipliers))
     return plan, memory
 
 
 _plan_step_jit = jit(plan_step, static_argnames=("cfg", "opts"))
+
+
+@dataclasses.dataclass(frozen=True)
+class PlannerPolicy:
+    """The planner as a `jaxpto.policy.Policy`: state = the PlannerMemory; info = the Plan.
+
+    cfg, options: as the Planner's; targets: the candidates ((y_goal, v_ref), ...) as a tuple
+    (hashable); name: the candidate set's name."""
+
+    cfg: PlannerConfig
+    targets: tuple
+    options: SolverOptions
+    name: str
+
+    def init(self, ego, svs=None) -> PlannerMemory:
+        """Cold warm starts from ego (5,); the previous goal is the lane centre nearest to it."""
+        ego = jnp.asarray(ego)
+        return cold_memory(ego, jnp.asarray(self.targets), nearest_lane_centre(ego[1], self.cfg.lanes), self.cfg)
+
+    def step(self, memory: PlannerMemory, ego, svs, valid=None):
+        plan, memory = plan_step(memory, ego, svs, jnp.asarray(self.targets), self.cfg, self.options, valid)
+        return plan.u0, memory, plan
 
 
 class Planner:
@@ -135,16 +165,23 @@ class Planner:
     def n_candidates(self) -> int:
         return self.targets.shape[0]
 
+    def policy(self) -> PlannerPolicy:
+        """This planner as a `jaxpto.policy.Policy` (for `sim.run_episode`, `sim.simulate`,
+        `sim.run_batch` and other simulators)."""
+        return PlannerPolicy(self.cfg, tuple(map(tuple, self.targets.tolist())), self.options, self.candidates)
+
+    @in_float64
     def init(self, x0) -> PlannerMemory:
         """The memory before the first step, for the EV at x0 (5,)."""
         x0 = as_array(x0, (NX,), "x0")
-        return cold_memory(jnp.asarray(x0), jnp.asarray(self.targets),
-                           candidate_sets.nearest_lane(float(x0[1]), self.cfg), self.cfg)
+        return self.policy().init(x0)
 
     def step_fn(self, memory: PlannerMemory, x, svs, valid=None):
-        """The planning step as a pure function (no validation), for jit/scan/vmap."""
+        """The planning step as a pure function (no validation), for jit/scan/vmap; it needs
+        JAX's 64-bit mode (`jaxpto.precision`)."""
         return plan_step(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid)
 
+    @in_float64
     def step(self, memory: PlannerMemory, x, svs, valid=None):
         """Plan from the EV state x (5,) among the SVs svs (n, 4) [ox, oy, vx, vy].
 
@@ -164,10 +201,13 @@ class Planner:
         if not isinstance(memory, PlannerMemory):
             raise ValueError(f"memory must be the PlannerMemory from Planner.init/step, got {type(memory).__name__}")
         B, N = self.n_candidates, self.cfg.horizon
-        for name, shape in (("x", (B, N + 1, NX)), ("u", (B, N, NU)), ("y_prev", ()),
-                            ("multipliers", (B, sqp.n_multipliers(N)))):
-            if tuple(np.shape(getattr(memory, name))) != shape:
-                raise ValueError(f"memory.{name} has shape {np.shape(getattr(memory, name))}, "
-                                 f"expected {shape} for this planner")
-            if not np.all(np.isfinite(getattr(memory, name))):
+        if not isinstance(memory.multipliers, StageVectors):
+            raise ValueError(f"memory.multipliers must be a StageVectors, got {type(memory.multipliers).__name__}")
+        for name, value, shape in (("x", memory.x, (B, N + 1, NX)), ("u", memory.u, (B, N, NU)),
+                                   ("y_prev", memory.y_prev, ()),
+                                   ("multipliers.x", memory.multipliers.x, (B, N + 1, NX)),
+                                   ("multipliers.u", memory.multipliers.u, (B, N, NU))):
+            if tuple(np.shape(value)) != shape:
+                raise ValueError(f"memory.{name} has shape {np.shape(value)}, expected {shape} for this planner")
+            if not np.all(np.isfinite(value)):
                 raise ValueError(f"memory.{name} contains NaN or inf")

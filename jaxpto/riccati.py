@@ -12,11 +12,8 @@ right-hand side (q, r, b, x0), so that an interior-point method pays one factori
 per iteration for both its predictor and corrector. `solve_lq` does both for one right-hand
 side in two sweeps.
 
-Performance notes (XLA CPU, under vmap, small nx, nu): the small matrix algebra is written
-out as broadcast products rather than `jnp.dot` (batched tiny dot products are dispatched
-one by one): `_mm` as a reduction, which bounds the fusion, or `_mv`/`_mm_sum` as sums of
-element-wise products, which fuse with their neighbours (and avoid XLA handing large
-reductions to a slow library call). The recursions index their stage data (`_stage`).
+The small matrix algebra is `linalg`'s (written out for XLA's CPU backend); the recursions
+index their stage data (`linalg.stage`).
 """
 
 from __future__ import annotations
@@ -27,50 +24,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-
-def _mm(a, b):
-    """Matrix product of small matrices, a (..., n, m) @ b (..., m, p), as a fused reduction."""
-    return jnp.sum(a[..., :, :, None] * b[..., None, :, :], axis=-2)
-
-
-def _mv(a, v):
-    """Matrix-vector product a (..., n, m) @ v (..., m), written out as a sum of m element-wise
-    products: no reduction op, so it fuses with its neighbours (XLA's CPU backend hands large
-    reductions of tiny axes to a slow library call)."""
-    return sum(a[..., :, j] * v[..., j, None] for j in range(a.shape[-1]))
-
-
-def _mm_sum(a, b):
-    """`_mm` written out as a sum of element-wise products (see `_mv`), for stacks of stages."""
-    return sum(a[..., :, k, None] * b[..., None, k, :] for k in range(a.shape[-1]))
-
-
-def _t(a):
-    return jnp.swapaxes(a, -1, -2)
-
-
-def spd_inverse(m):
-    """Inverse of a small symmetric positive definite matrix (n, n), n static, from its lower
-    triangle: for n = 2 in closed form, else via a written-out Cholesky factorisation (no
-    LAPACK call per matrix)."""
-    n = m.shape[-1]
-    if n == 2:
-        a, b, d = m[0, 0], m[1, 0], m[1, 1]
-        return jnp.stack([jnp.stack([d, -b]), jnp.stack([-b, a])]) / (a * d - b * b)
-    L = [[None] * n for _ in range(n)]
-    for j in range(n):
-        d = m[j, j] - sum(L[j][k] ** 2 for k in range(j))
-        L[j][j] = jnp.sqrt(d)
-        for i in range(j + 1, n):
-            L[i][j] = (m[i, j] - sum(L[i][k] * L[j][k] for k in range(j))) / L[j][j]
-    # inverse of the lower-triangular factor, column by column
-    Linv = [[jnp.zeros_like(m[0, 0])] * n for _ in range(n)]
-    for j in range(n):
-        Linv[j][j] = 1.0 / L[j][j]
-        for i in range(j + 1, n):
-            Linv[i][j] = -sum(L[i][k] * Linv[k][j] for k in range(j, i)) / L[i][i]
-    Linv = jnp.stack([jnp.stack(row) for row in Linv])
-    return _mm(_t(Linv), Linv)
+from .linalg import mm, mm_sum, mv, spd_inverse, stage, symmetrize, transpose
 
 
 class Factorization(NamedTuple):
@@ -82,42 +36,31 @@ class Factorization(NamedTuple):
     R_inv: jax.Array
 
 
-def _stage(a, k):
-    """a[k] for a traced stage index k. Stage data is indexed rather than passed to `lax.scan`
-    as xs: under vmap a scan moves the stage axis of its xs in front of the batch axis, which
-    copies them on every call, while this index stays a dynamic slice."""
-    return lax.dynamic_index_in_dim(a, k, keepdims=False)
-
-
-def _sym(P):
-    return 0.5 * (P + _t(P))
-
-
 def factorize(Q, R, S, A, B) -> Factorization:
     """Backward Riccati recursion of the matrices. Requires R_k + B_k' P_{k+1} B_k > 0.
 
     Each P is symmetrised, P <- (P + P') / 2: where it is read in the recursion and, for all
     stages at once, in the result (not inside the step, where it would duplicate the products).
-    A' (P A) is a sum of element-wise products (`_mm_sum`): as a reduction it would be one of
-    the reductions XLA's CPU backend hands to a slow library call for large batches."""
+    A' (P A) is a sum of element-wise products (`linalg.mm_sum`): as a reduction it would be
+    one of the reductions XLA's CPU backend hands to a slow library call for large batches."""
 
     def backward(P_next, k):
-        P, K, R_inv = _backward_step(_sym(P_next), *(_stage(a, k) for a in (Q, R, S, A, B)))
+        P, K, R_inv = _backward_step(symmetrize(P_next), *(stage(a, k) for a in (Q, R, S, A, B)))
         return P, (P, K, R_inv)
 
     _, (P, K, R_inv) = lax.scan(backward, Q[-1], jnp.arange(R.shape[0]), reverse=True)
-    return Factorization(_sym(jnp.concatenate([P, Q[-1:]])), K, R_inv)
+    return Factorization(symmetrize(jnp.concatenate([P, Q[-1:]])), K, R_inv)
 
 
 def _backward_step(P_next, Q_k, R_k, S_k, A_k, B_k):
     """One stage of the backward recursion of the matrices: (P_k, K_k, R_inv_k) from the
     (symmetrised) P_{k+1}."""
-    BtP = _mm(_t(B_k), P_next)                        # (nu, nx)
-    R_bar = R_k + _mm(BtP, B_k)
-    G = S_k + _mm(BtP, A_k)                            # (nu, nx)
+    BtP = mm(transpose(B_k), P_next)                   # (nu, nx)
+    R_bar = R_k + mm(BtP, B_k)
+    G = S_k + mm(BtP, A_k)                             # (nu, nx)
     R_inv = spd_inverse(R_bar)
-    K = -_mm(R_inv, G)
-    return Q_k + _mm_sum(_t(A_k), _mm(P_next, A_k)) + _mm(_t(G), K), K, R_inv
+    K = -mm(R_inv, G)
+    return Q_k + mm_sum(transpose(A_k), mm(P_next, A_k)) + mm(transpose(G), K), K, R_inv
 
 
 def solve_lq(Q, q, R, r, S, A, B, b, x0):
@@ -127,20 +70,20 @@ def solve_lq(Q, q, R, r, S, A, B, b, x0):
 
     def backward(carry, k):
         P_next, p_next = carry
-        P_next = _sym(P_next)
-        Q_k, q_k, R_k, r_k, S_k, A_k, B_k, b_k = (_stage(a, k) for a in (Q, q, R, r, S, A, B, b))
+        P_next = symmetrize(P_next)
+        Q_k, q_k, R_k, r_k, S_k, A_k, B_k, b_k = (stage(a, k) for a in (Q, q, R, r, S, A, B, b))
         P, K, R_inv = _backward_step(P_next, Q_k, R_k, S_k, A_k, B_k)
-        d = _mv(P_next, b_k) + p_next                  # gradient of the cost-to-go at b_k
-        g = r_k + _mv(_t(B_k), d)
-        k_ff = -_mv(R_inv, g)
-        p = q_k + _mv(_t(A_k), d) + _mv(_t(K), g)
+        d = mv(P_next, b_k) + p_next                  # gradient of the cost-to-go at b_k
+        g = r_k + mv(transpose(B_k), d)
+        k_ff = -mv(R_inv, g)
+        p = q_k + mv(transpose(A_k), d) + mv(transpose(K), g)
         return (P, p), (P_next, p_next, K, k_ff)
 
     N = R.shape[0]
     _, (P_next, p_next, K, k_ff) = lax.scan(backward, (Q[-1], q[-1]), jnp.arange(N), reverse=True)
-    x = _linear_recursion(A + _mm_sum(B, K), _mv(B, k_ff) + b, x0)
-    u = _mv(K, x[:-1]) + k_ff
-    return x, u, _mv(P_next, x[1:]) + p_next
+    x = _linear_recursion(A + mm_sum(B, K), mv(B, k_ff) + b, x0)
+    u = mv(K, x[:-1]) + k_ff
+    return x, u, mv(P_next, x[1:]) + p_next
 
 
 def _linear_recursion(M, c, v0, reverse=False):
@@ -148,8 +91,8 @@ def _linear_recursion(M, c, v0, reverse=False):
     v_k = M_k' v_{k+1} + c_k from v_N = v0."""
 
     def step(v, k):
-        M_k, c_k = _stage(M, k), _stage(c, k)
-        v = _mv(_t(M_k) if reverse else M_k, v) + c_k
+        M_k, c_k = stage(M, k), stage(c, k)
+        v = mv(transpose(M_k) if reverse else M_k, v) + c_k
         return v, v
 
     _, v = lax.scan(step, v0, jnp.arange(c.shape[0]), reverse=reverse)
@@ -170,11 +113,11 @@ def solve(fac: Factorization, q, r, A, B, b, x0):
         x_{k+1} = A_cl_k x_k + B_k k_k + b_k,   u_k = K_k x_k + k_k.
     """
     P_next = fac.P[1:]
-    A_cl = A + _mm_sum(B, fac.K)
-    Pb = _mv(P_next, b)
-    h = q[:-1] + _mv(_t(fac.K), r) + _mv(_t(A_cl), Pb)
+    A_cl = A + mm_sum(B, fac.K)
+    Pb = mv(P_next, b)
+    h = q[:-1] + mv(transpose(fac.K), r) + mv(transpose(A_cl), Pb)
     p_next = _linear_recursion(A_cl, h, q[-1], reverse=True)[1:]
-    k_ff = -_mv(fac.R_inv, r + _mv(_t(B), Pb + p_next))
-    x = _linear_recursion(A_cl, _mv(B, k_ff) + b, x0)
-    u = _mv(fac.K, x[:-1]) + k_ff
-    return x, u, _mv(P_next, x[1:]) + p_next
+    k_ff = -mv(fac.R_inv, r + mv(transpose(B), Pb + p_next))
+    x = _linear_recursion(A_cl, mv(B, k_ff) + b, x0)
+    u = mv(fac.K, x[:-1]) + k_ff
+    return x, u, mv(P_next, x[1:]) + p_next

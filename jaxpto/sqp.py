@@ -1,19 +1,21 @@
 """Gauss-Newton SQP for one candidate's multiple-shooting OCP (SPEC §5).
 
-One iteration: linearise the RK4 dynamics, build the generalised Gauss-Newton model of J,
-solve the box-constrained QP in (dX, dU) (`active_set.solve`, warm-started from the
-previous QP's bound multipliers, or the interior point `qp.solve`), and take the longest step of
-1, 1/2, 1/4, ... that satisfies the Armijo condition on the exact-penalty merit
-    phi(X, U) = J + mu * sum |defects| + rho * sum(state-bound violations)
-(backtracking: one merit evaluation per trial, usually one). mu grows to stay above the
-dynamics multipliers. State bounds are soft with the exact penalty rho
-(`SolverOptions.bound_penalty`) so that every QP is feasible, also when x0 lies outside the
-bounds; input bounds are hard and always met.
+One iteration is three replaceable parts, each a pure function of this package:
+- descent (`qp_step.qp_step`): linearise the RK4 dynamics, build the generalised Gauss-Newton
+  model of J (`linearise`), solve the box-constrained QP in (dX, dU) by the method and
+  fallback `SolverOptions` name, warm-started from the previous QP's bound multipliers;
+- search (`line_search.backtrack`): the longest step of 1, 1/2, 1/4, ... that satisfies Armijo
+  on the exact-penalty merit J + mu |defects|_1 + rho |state-bound violations|_1, mu growing
+  to stay above the dynamics multipliers;
+- termination (`termination_status`): converged, infeasible, max_iter or failed.
+
+State bounds are soft with the exact penalty rho (`SolverOptions.bound_penalty`) so that every
+QP is feasible, also when x0 lies outside the bounds; input bounds are hard and always met.
 
 `solve` is a pure function of arrays (vmap it over candidates or initial guesses); its
-config and options are static. Status codes: CONVERGED, MAX_ITER, FAILED (a non-finite
-value appeared: the last finite iterate is returned), INFEASIBLE (stationary, but the
-state bounds cannot be met from x0).
+config and options are static. Status codes: CONVERGED, MAX_ITER, FAILED (a non-finite value
+appeared: the last finite iterate is returned), INFEASIBLE (stationary, but the state bounds
+cannot be met from x0).
 """
 
 from __future__ import annotations
@@ -24,11 +26,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import active_set
-from . import qp as box_qp
 from .config import PlannerConfig, SolverOptions
-from .costs import OCPParams, objective, quadratic_model
+from .costs import OCPParams, QuadraticModel, objective, quadratic_model
+from .line_search import MeritTerms, backtrack, merit
 from .model import NU, NX, input_bounds, rk4_step, state_bounds
+from .precision import require_float64
+from .qp import BoxQP, StageVectors, gradient_scale, zero_multipliers
+from .qp_step import qp_step
 
 CONVERGED, MAX_ITER, FAILED, INFEASIBLE = 0, 1, 2, 3
 STATUS_NAMES = ("converged", "max_iter", "failed", "infeasible")
@@ -40,8 +44,8 @@ class SQPResult(NamedTuple):
     all QPs together; stationarity: scaled Lagrangian gradient of the last QP's linearisation
     point; feasibility: max defect or state-bound violation of (x, u) (cost, stationarity and
     feasibility are inf where not finite, e.g. after a failure from non-finite data);
-    multipliers: the last QP's bound multipliers (lam_upper - lam_lower), flat
-    ((N+1) 5 + N 2,) over [x.ravel(), u.ravel()], the warm start of the next solve (`shift`)."""
+    multipliers: the last QP's bound multipliers (StageVectors x (N+1, 5), u (N, 2)), the
+    warm start of the next solve (`shift_multipliers`)."""
 
     x: jax.Array
     u: jax.Array
@@ -51,29 +55,14 @@ class SQPResult(NamedTuple):
     qp_iterations: jax.Array
     stationarity: jax.Array
     feasibility: jax.Array
-    multipliers: jax.Array
-
-
-class _Point(NamedTuple):
-    """What the SQP needs to know of a point (xs, us): J, the sums (for the merit) and
-    maxima (for feasibility) of |defects| and of the state-bound violations."""
-
-    cost: jax.Array
-    defect_sum: jax.Array
-    violation_sum: jax.Array
-    defect_max: jax.Array
-    violation_max: jax.Array
-
-    @property
-    def feasibility(self):
-        return jnp.maximum(self.defect_max, self.violation_max)
+    multipliers: StageVectors
 
 
 class _Iterate(NamedTuple):
     x: jax.Array
     u: jax.Array
-    point: _Point         # of (x, u)
-    y: jax.Array          # the last QP's bound multipliers (flat), the next QP's warm start
+    terms: MeritTerms     # of (x, u)
+    y: StageVectors       # the last QP's bound multipliers, the next QP's warm start
     mu: jax.Array
     iteration: jax.Array
     qp_iterations: jax.Array
@@ -82,101 +71,126 @@ class _Iterate(NamedTuple):
     done: jax.Array
 
 
-def _defects(xs, us, cfg: PlannerConfig):
+class _Bounds(NamedTuple):
+    """x_lo, x_hi (5,) state bounds; u_lo, u_hi (2,) input bounds."""
+
+    x_lo: jax.Array
+    x_hi: jax.Array
+    u_lo: jax.Array
+    u_hi: jax.Array
+
+    @classmethod
+    def of(cls, cfg: PlannerConfig) -> "_Bounds":
+        return cls(*(jnp.asarray(b) for b in state_bounds(cfg) + input_bounds(cfg)))
+
+
+def defects(xs, us, dt: float):
     """F(x_k, u_k) - x_{k+1}, (N, 5)."""
-    return jax.vmap(rk4_step, in_axes=(0, 0, None))(xs[:-1], us, cfg.dt) - xs[1:]
+    return jax.vmap(rk4_step, in_axes=(0, 0, None))(xs[:-1], us, dt) - xs[1:]
 
 
-def _bound_violation(xs, lower, upper):
+def bound_violation(xs, lower, upper):
     """Violation of the state bounds on x_1..x_N, per component (N, 5)."""
     return jnp.maximum(lower - xs[1:], 0.0) + jnp.maximum(xs[1:] - upper, 0.0)
 
 
+def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: _Bounds) -> MeritTerms:
+    """J and the defect and state-bound-violation sums and maxima of (xs, us)."""
+    d = jnp.abs(defects(xs, us, cfg.dt))
+    violation = bound_violation(xs, bd.x_lo, bd.x_hi)
+    return MeritTerms(objective(xs, us, params, cfg), jnp.sum(d), jnp.sum(violation),
+                      jnp.max(d), jnp.max(violation))
+
+
+def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
+              bd: _Bounds) -> tuple[QuadraticModel, BoxQP]:
+    """The GGN model of J at (xs, us) and the QP in (dX, dU): linearised RK4 dynamics (forward
+    mode), the bounds shifted to the point, state bounds soft with `opts.bound_penalty`."""
+    model = quadratic_model(xs, us, params, cfg)
+    # the dynamics' Jacobians, and F(x, u) itself as the auxiliary output
+    jac = jax.vmap(jax.jacfwd(lambda x, u: (rk4_step(x, u, cfg.dt),) * 2, argnums=(0, 1), has_aux=True))
+    (A, B), F = jac(xs[:-1], us)
+    N = us.shape[0]
+    sub = BoxQP(Q=model.Hx, q=model.gx, R=model.Hu, r=model.gu, S=jnp.zeros((N, NU, NX)),
+                A=A, B=B, b=F - xs[1:], x_init=params.x0 - xs[0],
+                x_lower=bd.x_lo - xs, x_upper=bd.x_hi - xs, x_penalty=jnp.full(xs.shape, opts.bound_penalty),
+                u_lower=bd.u_lo - us, u_upper=bd.u_hi - us, u_penalty=jnp.full(us.shape, jnp.inf))
+    return model, sub
+
+
+def stationarity(model: QuadraticModel, sub: BoxQP, dx, du):
+    """Scaled Lagrangian gradient at the linearisation point: at the QP solution (dx, du) it
+    equals -H dz, measured as ||H dz||_inf / (1 + ||grad J||_inf)."""
+    H_dz = jnp.concatenate([jnp.einsum("kij,kj->ki", model.Hx, dx).ravel(),
+                            jnp.einsum("kij,kj->ki", model.Hu, du).ravel()])
+    return jnp.max(jnp.abs(H_dz)) / gradient_scale(sub)
+
+
+def termination_status(finite, stationary, terms: MeritTerms, iteration, opts: SolverOptions):
+    """The status after an iteration: FAILED if a non-finite value appeared; CONVERGED if
+    stationary and feasible to `tol_feas`; INFEASIBLE if stationary with the dynamics met but
+    a state bound violated (the EV cannot meet its bounds from x0); MAX_ITER otherwise (the
+    loop stops at `max_iter`)."""
+    return jnp.select(
+        [~finite, stationary & (terms.feasibility <= opts.tol_feas),
+         stationary & (terms.defect_max <= opts.tol_feas), iteration >= opts.max_iter],
+        [FAILED, CONVERGED, INFEASIBLE, MAX_ITER], default=MAX_ITER)
+
+
+def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
+             bd: _Bounds) -> _Iterate:
+    """One SQP iteration: QP step, merit line search, termination test."""
+    xs, us, rho = it.x, it.u, opts.bound_penalty
+    model, sub = linearise(xs, us, params, cfg, opts, bd)
+    step = qp_step(sub, it.y, opts)
+    qp = step.solution
+    dx, du = qp.x, qp.u
+    stat = stationarity(model, sub, dx, du)
+
+    mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(qp.costate)))
+    slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * it.terms.defect_sum
+             + rho * (jnp.sum(bound_violation(xs + dx, bd.x_lo, bd.x_hi)) - it.terms.violation_sum))
+    point_at = lambda alpha: (xs + alpha * dx, jnp.clip(us + alpha * du, bd.u_lo, bd.u_hi))
+
+    def trial(alpha):
+        terms = merit_terms(*point_at(alpha), params, cfg, bd)
+        return merit(terms, mu, rho), terms
+
+    steps = jnp.asarray(0.5 ** np.arange(opts.ls_steps))
+    k, terms, full_merit = backtrack(trial, merit(it.terms, mu, rho), slope, steps)
+    x_new, u_new = point_at(steps[k])
+
+    finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
+              & jnp.isfinite(stat) & jnp.isfinite(full_merit))
+    iteration = it.iteration + 1
+    status = termination_status(finite, step.solved & (stat <= opts.tol_stat), terms, iteration, opts)
+    new = _Iterate(x_new, u_new, terms, qp.multipliers, mu, iteration, it.qp_iterations + qp.iterations,
+                   status, stat, (status != MAX_ITER) | (iteration >= opts.max_iter))
+    # a non-finite step is not taken: keep the last finite iterate
+    return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
+                        it._replace(status=FAILED, iteration=iteration, done=True))
+
+
 def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOptions,
-          multipliers=None) -> SQPResult:
+          multipliers: StageVectors | None = None) -> SQPResult:
     """Solve one OCP from the initial guess (x_init (N+1, 5), u_init (N, 2)); x_init[0] is
     replaced by params.x0 and u_init is clipped to the input bounds. multipliers: optional
     bound multipliers of a similar problem (`SQPResult.multipliers`, shifted), the first
     QP's warm start (default zero)."""
-    x_lo, x_hi = (jnp.asarray(b) for b in state_bounds(cfg))
-    u_lo, u_hi = (jnp.asarray(b) for b in input_bounds(cfg))
-    rho = opts.bound_penalty
-    steps = jnp.asarray(0.5 ** np.arange(opts.ls_steps))
-    # the dynamics' Jacobians, and F(x, u) itself as the auxiliary output
-    jac = jax.vmap(jax.jacfwd(lambda x, u: (rk4_step(x, u, cfg.dt),) * 2, argnums=(0, 1), has_aux=True))
-
-    def evaluate(xs, us) -> _Point:
-        defects = jnp.abs(_defects(xs, us, cfg))
-        violation = _bound_violation(xs, x_lo, x_hi)
-        return _Point(objective(xs, us, params, cfg), jnp.sum(defects), jnp.sum(violation),
-                      jnp.max(defects), jnp.max(violation))
-
-    def iterate(it: _Iterate) -> _Iterate:
-        xs, us = it.x, it.u
-        model = quadratic_model(xs, us, params, cfg)
-        (A, B), F = jac(xs[:-1], us)
-        N = us.shape[0]
-        sub = box_qp.BoxQP(
-            Q=model.Hx, q=model.gx, R=model.Hu, r=model.gu, S=jnp.zeros((N, NU, NX)),
-            A=A, B=B, b=F - xs[1:], x_init=params.x0 - xs[0],
-            x_lower=x_lo - xs, x_upper=x_hi - xs, x_penalty=jnp.full(xs.shape, rho),
-            u_lower=u_lo - us, u_upper=u_hi - us, u_penalty=jnp.full(us.shape, jnp.inf))
-        if opts.qp_solver == "active_set":
-            step = active_set.solve(sub, it.y, opts.qp_active_set_iter, opts.qp_tol, opts.qp_max_iter)
-        else:
-            step = box_qp.solve(sub, opts.qp_max_iter, opts.qp_tol)
-        dx, du = step.x, step.u
-
-        # stationarity: at the QP solution grad_z L(current; QP multipliers) = -H dz
-        H_dz = jnp.concatenate([jnp.einsum("kij,kj->ki", model.Hx, dx).ravel(),
-                                jnp.einsum("kij,kj->ki", model.Hu, du).ravel()])
-        stationarity = jnp.max(jnp.abs(H_dz)) / box_qp.gradient_scale(sub)
-
-        # exact-penalty merit line search: backtrack from the full step to the first (the
-        # longest) step that satisfies Armijo, or to the shortest step
-        mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(step.costate)))
-        merit = lambda p: p.cost + mu * p.defect_sum + rho * p.violation_sum
-        slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * it.point.defect_sum
-                 + rho * (jnp.sum(_bound_violation(xs + dx, x_lo, x_hi)) - it.point.violation_sum))
-
-        def trial(k):
-            point = evaluate(xs + steps[k] * dx, jnp.clip(us + steps[k] * du, u_lo, u_hi))
-            return merit(point) <= merit(it.point) + 1e-4 * steps[k] * jnp.minimum(slope, 0.0), point
-
-        full_ok, full = trial(0)
-        k, _, point = jax.lax.while_loop(
-            lambda c: ~c[1] & (c[0] < opts.ls_steps - 1),
-            lambda c: (c[0] + 1, *trial(c[0] + 1)), (jnp.array(0), full_ok, full))
-        x_new, u_new = xs + steps[k] * dx, jnp.clip(us + steps[k] * du, u_lo, u_hi)
-
-        feasible = point.feasibility <= opts.tol_feas
-        finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
-                  & jnp.isfinite(stationarity) & jnp.isfinite(merit(full)))
-        stationary = step.converged & (stationarity <= opts.tol_stat)
-        iteration = it.iteration + 1
-        status = jnp.select(
-            [~finite, stationary & feasible, stationary & (point.defect_max <= opts.tol_feas),
-             iteration >= opts.max_iter],
-            [FAILED, CONVERGED, INFEASIBLE, MAX_ITER], default=MAX_ITER)
-        new = _Iterate(x_new, u_new, point, step.lam_upper - step.lam_lower, mu, iteration,
-                       it.qp_iterations + step.iterations, status, stationarity,
-                       (status != MAX_ITER) | (iteration >= opts.max_iter))
-        # a non-finite step is not taken: keep the last finite iterate
-        return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
-                            it._replace(status=FAILED, iteration=iteration, done=True))
-
+    require_float64("jaxpto's SQP solver (Planner.step_fn, Planner.policy(), sqp.solve)")
+    bd = _Bounds.of(cfg)
     x0 = jnp.asarray(x_init).at[0].set(params.x0)
-    u0 = jnp.clip(jnp.asarray(u_init), u_lo, u_hi)
-    y0 = jnp.zeros(x0.size + u0.size) if multipliers is None else multipliers
-    start = _Iterate(x0, u0, evaluate(x0, u0), y0, jnp.zeros(()), jnp.array(0), jnp.array(0),
-                     jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
-    final = jax.lax.while_loop(lambda it: ~it.done, iterate, start)
+    u0 = jnp.clip(jnp.asarray(u_init), bd.u_lo, bd.u_hi)
+    y0 = zero_multipliers(cfg.horizon, NX, NU) if multipliers is None else multipliers
+    start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd), y0, jnp.zeros(()), jnp.array(0),
+                     jnp.array(0), jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
+    final = jax.lax.while_loop(lambda it: ~it.done, lambda it: _iterate(it, params, cfg, opts, bd), start)
     # a solve that failed from its start (non-finite data) has no finite cost or residuals:
     # report them as inf, never NaN
     finite_or_inf = lambda a: jnp.where(jnp.isfinite(a), a, jnp.inf)
-    return SQPResult(final.x, final.u, finite_or_inf(final.point.cost), final.status, final.iteration,
+    return SQPResult(final.x, final.u, finite_or_inf(final.terms.cost), final.status, final.iteration,
                      final.qp_iterations, finite_or_inf(final.stationarity),
-                     finite_or_inf(final.point.feasibility), final.y)
+                     finite_or_inf(final.terms.feasibility), final.y)
 
 
 def _shift_stages(a):
@@ -192,15 +206,7 @@ def shift(xs, us, dt: float):
     return jnp.concatenate([xs[..., 1:, :], x_last[..., None, :]], axis=-2), _shift_stages(us)
 
 
-def n_multipliers(horizon: int) -> int:
-    """Length of the flat bound multipliers (`SQPResult.multipliers`): (N+1) 5 + N 2."""
-    return (horizon + 1) * NX + horizon * NU
-
-
-def shift_multipliers(multipliers, horizon: int):
-    """The bound multipliers shifted like the plan (`shift`): (..., (N+1) 5 + N 2) -> same."""
-    n_x = (horizon + 1) * NX
-    lead = multipliers.shape[:-1]
-    y_x = _shift_stages(multipliers[..., :n_x].reshape(lead + (horizon + 1, NX)))
-    y_u = _shift_stages(multipliers[..., n_x:].reshape(lead + (horizon, NU)))
-    return jnp.concatenate([y_x.reshape(lead + (-1,)), y_u.reshape(lead + (-1,))], axis=-1)
+def shift_multipliers(multipliers: StageVectors) -> StageVectors:
+    """The bound multipliers shifted like the plan (`shift`): each stage gets the next one's,
+    the last is repeated. x (..., N+1, 5), u (..., N, 2) -> same shapes."""
+    return StageVectors(_shift_stages(multipliers.x), _shift_stages(multipliers.u))

@@ -7,16 +7,16 @@ evaluation at scale on random scenarios.
     behaviour.py         SV modes beyond the paper: braking, speed changes, lane changes, cut-ins
     random_scenarios.py  seeded random congested scenarios with those modes
     metrics.py           episode log -> Table II metrics, contacts and who is at fault
-    closed_loop.py       lax.scan over steps: perceive, plan, apply, move traffic, log
+    drivers.py           baseline drivers of the EV as policies: IDM + MOBIL, IDM lane keeping
+    closed_loop.py       lax.scan over steps: the policy's input, the plant, the traffic, the log
     batch.py             many episodes in one program: vmap, chunks, devices, processes
     stats.py             rates with Wilson intervals, distributions
 """
 
-import jaxpto  # noqa: F401  (first: enables float64, as everywhere in the project)
-
 from .batch import BatchResult, episode_summary, run_batch
 from .behaviour import Behaviour, BehaviourParams, TrafficState
-from .closed_loop import EpisodeLog, StepLog, run_episode, simulate
+from .closed_loop import EpisodeCarry, EpisodeLog, Rollout, run_episode, simulate
+from .drivers import DRIVERS, DriverInfo, IDMDriver, driver
 from .metrics import collision_steps, episode_metrics, trajectory_metrics
 from .random_scenarios import SETTINGS, TrafficSettings, random_scenarios, scenario_at
 from .scenario import Scenario, paper_scenario, stack_scenarios
@@ -34,8 +34,10 @@ __all__ = [
     "TrafficSettings", "SETTINGS", "random_scenarios", "scenario_at",
     # metrics
     "episode_metrics", "collision_steps", "trajectory_metrics",
+    # baseline drivers of the EV
+    "IDMDriver", "DriverInfo", "driver", "DRIVERS",
     # closed loop
-    "run_episode", "simulate", "EpisodeLog", "StepLog",
+    "run_episode", "simulate", "EpisodeLog", "Rollout", "EpisodeCarry",
     # at scale
     "run_batch", "episode_summary", "BatchResult", "summarise", "wilson_interval",
 ]

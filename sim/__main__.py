@@ -12,9 +12,9 @@ import time
 
 import jax
 
-import jaxpto
+from jaxpto.planner import PlannerPolicy
 
-from .cli_options import add_planner_options, planner_config, planners
+from .cli_options import add_planner_options, make_policy, planner_config, planners
 from .closed_loop import check_dt, run_episode
 from .metrics import episode_metrics
 from .report import table
@@ -53,6 +53,7 @@ def main(argv=None) -> int:
         from .batch_cli import main as batch_main
         return batch_main(argv[1:])
     args = parse_args(argv)
+    jax.config.update("jax_enable_x64", True)     # this process computes in float64 throughout
     cfg = planner_config(args)
     try:
         scenario = load_scenario(args)
@@ -65,15 +66,18 @@ def main(argv=None) -> int:
           f"{scenario.n_svs} SVs, {scenario.duration:g} s, preset '{args.preset}'", flush=True)
     results, logs, info = {}, {}, {}
     for name in names:
-        planner = jaxpto.Planner(cfg, name)
-        print(f"[{name.upper()}] {planner.n_candidates} candidates: compiling the episode and running "
-              f"{scenario.n_steps} steps ...", flush=True)
+        policy = make_policy(name, cfg)
+        planner = isinstance(policy, PlannerPolicy)
+        what = f"{len(policy.targets)} candidates" if planner else "baseline driver"
+        print(f"[{name.upper()}] {what}: compiling the episode and running {scenario.n_steps} steps ...",
+              flush=True)
         start = time.perf_counter()
-        log = run_episode(scenario, planner, time_steps=not args.no_timing)
+        log = run_episode(scenario, policy, time_steps=not args.no_timing)
         metrics = episode_metrics(log)
         results[name], logs[name] = metrics, log
         info[name] = dict(compile_s=log.compile_s, episode_wall_s=log.episode_wall_s,
-                          total_s=time.perf_counter() - start, candidates=planner.targets.tolist())
+                          total_s=time.perf_counter() - start,
+                          candidates=[list(t) for t in policy.targets] if planner else None)
         print(f"[{name.upper()}] compiled in {log.compile_s:.1f} s, episode ran in "
               f"{log.episode_wall_s:.2f} s, T_solve {metrics['T_solve_ms']:.2f} ms/step, "
               f"{metrics['collisions']} footprint collisions", flush=True)

@@ -1,8 +1,8 @@
 """Many closed-loop episodes as one program: vmap over scenarios, in chunks, over every device.
 
-`run_batch(scenarios, planner)` runs each scenario of a batched `Scenario` (e.g. from
-`sim.random_scenarios`) as one episode, exactly as `run_episode` would, and returns its
-metrics. Inside the compiled program each episode is reduced to its metrics
+`run_batch(scenarios, driver)` runs each scenario of a batched `Scenario` (e.g. from
+`sim.random_scenarios`) as one episode with the driver (a `jaxpto.Planner` or any policy),
+exactly as `run_episode` would, and returns its metrics. Inside the compiled program each episode is reduced to its metrics
 (`sim.metrics.trajectory_metrics`), so memory is bounded by the chunk, not by the batch.
 
 Devices and hosts: the chunk's scenarios are sharded over a one-axis mesh of `devices`
@@ -24,33 +24,30 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-import jaxpto
 from jaxpto.compile import jit
-from jaxpto.config import PlannerConfig, SolverOptions
-from jaxpto.planner import cold_memory
+from jaxpto.planner import Plan
+from jaxpto.policy import Policy
+from jaxpto.precision import in_float64
 from jaxpto.sqp import FAILED
 
 from .behaviour import BehaviourParams
-from .closed_loop import check_dt, check_traffic_params, simulate
-from .metrics import trajectory_metrics
+from .closed_loop import as_policy, check_dt, check_traffic_params, simulate
+from .metrics import decision_arrays, trajectory_metrics
 from .scenario import Scenario
 
 AXIS = "scenarios"
 
 
-def episode_summary(scenario: Scenario, targets, cfg: PlannerConfig, opts: SolverOptions,
+def episode_summary(scenario: Scenario, policy: Policy,
                     traffic_params: BehaviourParams = BehaviourParams()) -> dict:
-    """One episode from the planner's cold start, reduced to its metrics (0-d arrays): those
-    of `trajectory_metrics` and `failed`, the % of candidate solves with status failed.
-    Pure: vmap it over scenarios."""
-    lanes = jnp.asarray(cfg.lanes)
-    memory = cold_memory(scenario.ego, targets, lanes[jnp.argmin(jnp.abs(scenario.ego[1] - lanes))], cfg)
-    steps, ego_K, svs_K = simulate(scenario, targets, memory, cfg, opts, traffic_params)
-    ego = jnp.concatenate([steps.ego, ego_K[None]])
-    svs = jnp.concatenate([steps.svs, svs_K[None]])
-    metrics = trajectory_metrics(ego, steps.u, svs, steps.admissible, steps.y_goal, cfg.v_goal,
-                                 cfg.ell_a, cfg.ell_b, cfg.n_perceived, scenario.dt)
-    metrics["failed"] = 100.0 * jnp.mean((steps.status == FAILED).astype(float))
+    """One episode from the policy's initial state, reduced to its metrics (0-d arrays): those
+    of `trajectory_metrics` and `failed`, the % of candidate solves with status failed (NaN
+    for a policy without candidates). Pure: vmap it over scenarios."""
+    rollout = simulate(scenario, policy, traffic_params)
+    metrics = trajectory_metrics(rollout.ego, rollout.inputs, rollout.svs, policy.cfg,
+                                 **decision_arrays(rollout.info))
+    metrics["failed"] = (100.0 * jnp.mean((rollout.info.status == FAILED).astype(float))
+                         if isinstance(rollout.info, Plan) else jnp.nan)
     return metrics
 
 
@@ -58,14 +55,14 @@ def episode_summary(scenario: Scenario, targets, cfg: PlannerConfig, opts: Solve
 class BatchResult:
     """Per-scenario metrics of a batch and how the run went.
 
-    metrics: name -> (n,) numpy array (the names of `episode_summary`); planner: its
-    candidates' name; chunk_size: scenarios per compiled call; n_devices, n_processes: where
+    metrics: name -> (n,) numpy array (the names of `episode_summary`); name: the
+    policy's name; chunk_size: scenarios per compiled call; n_devices, n_processes: where
     it ran; compile_s: compiling the chunk program; wall_s: running every chunk (compile
     excluded), episodes_per_s = n / wall_s.
     """
 
     metrics: dict
-    planner: str
+    name: str
     chunk_size: int
     n_devices: int
     n_processes: int
@@ -88,16 +85,17 @@ def _chunk(scenarios: Scenario, start: int, size: int, n: int) -> Scenario:
     return jax.tree.map(lambda a: a[index], scenarios)
 
 
-def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int | None = None,
+@in_float64
+def run_batch(scenarios: Scenario, driver, *, chunk_size: int | None = None,
               devices=None, progress: bool = True,
               traffic_params: BehaviourParams = BehaviourParams()) -> BatchResult:
-    """Run every scenario of the batch (leading axis n on every leaf) in closed loop.
+    """Run every scenario of the batch (leading axis n on every leaf) in closed loop with
+    `driver` (a `jaxpto.Planner` or any policy).
 
     chunk_size: scenarios per compiled call, rounded up to a multiple of the number of
     devices; the last chunk is padded and the padding dropped. Default: 1 per CPU device
-    (on a CPU a batch of episodes costs more per episode than one: the planner's small
-    matrix algebra vectorises poorly across lanes, `benchmarks/batch_episodes.py`), 64 per
-    device otherwise (not measured: no GPU was at hand).
+    (on a CPU a batch of episodes costs more per episode than one, README "Evaluation at
+    scale"), 64 per device otherwise.
     devices: the devices to shard over (default: all, of every process). progress: a tqdm
     bar on process 0.
     """
@@ -106,10 +104,9 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
     if not isinstance(scenarios, Scenario) or np.ndim(scenarios.ego) != 2:
         raise ValueError("scenarios must be a batched sim.Scenario (ego of shape (n, 5)); "
                          "use sim.random_scenarios or sim.stack_scenarios")
-    if not isinstance(planner, jaxpto.Planner):
-        raise ValueError(f"planner must be a jaxpto.Planner, got {type(planner).__name__}")
+    policy = as_policy(driver)
     check_traffic_params(traffic_params)
-    check_dt(scenarios.dt, planner.cfg)
+    check_dt(scenarios.dt, policy.cfg)
     scenarios = jax.tree.map(np.asarray, scenarios)     # one copy to the host, chunks index it
     for name, leaf in (("ego", scenarios.ego), ("svs", scenarios.svs)):
         if not np.all(np.isfinite(leaf)):
@@ -123,10 +120,9 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
     size = -(-min(size, n) // n_dev) * n_dev
     mesh = Mesh(np.array(devices), (AXIS,))
     sharding = NamedSharding(mesh, PartitionSpec(AXIS))
-    targets = jnp.asarray(planner.targets)
 
     def one(scenario):
-        return episode_summary(scenario, targets, planner.cfg, planner.options, traffic_params)
+        return episode_summary(scenario, policy, traffic_params)
 
     def device_share(scenarios):
         """The device's share of the chunk. One scenario is run unbatched: under a vmap, even
@@ -148,7 +144,7 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
     results = []
     wall = 0.0
     with tqdm(total=n, unit="episode", disable=not progress or jax.process_index() != 0,
-              desc=f"{planner.candidates} x{n}") as bar:
+              desc=f"{policy.name} x{n}") as bar:
         for first in range(0, n, size):
             chunk = to_devices(_chunk(scenarios, first, size, n))
             start = time.perf_counter()
@@ -158,4 +154,4 @@ def run_batch(scenarios: Scenario, planner: jaxpto.Planner, *, chunk_size: int |
             results.append({k: np.asarray(v)[:n - first] for k, v in out.items()})
             bar.update(min(size, n - first))
     metrics = {k: np.concatenate([r[k] for r in results]) for k in results[0]}
-    return BatchResult(metrics, planner.candidates, size, n_dev, jax.process_count(), compile_s, wall)
+    return BatchResult(metrics, policy.name, size, n_dev, jax.process_count(), compile_s, wall)

@@ -13,12 +13,13 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import platform
 import sys
 
 import jax
 
-from .cli_options import add_planner_options, planner_config, planners
+from .cli_options import add_planner_options, make_policy, planner_config, planners
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -40,8 +41,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--chunk", type=int, default=None,
                         help="scenarios per compiled call (default: 1 per CPU device, 64 per GPU); bounds the memory")
     parser.add_argument("--cpu-devices", type=int, default=None, metavar="D",
-                        help="split the CPU into D devices to shard over (default: JAX's, 1; use the "
-                             "number of cores)")
+                        help="split the CPU into D devices to shard over, one episode at a time on each "
+                             "(default: the number of usable cores; 1 per process in a multi-process run)")
     parser.add_argument("--out", metavar="FILE", help="write per-episode metrics, summaries and run info as JSON")
     parser.add_argument("--plot", metavar="DIR", help="write histograms of the metrics into DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -70,14 +71,18 @@ def initialize_distributed(coordinator: str, num_processes: int, process_id: int
                                process_id=process_id)
 
 
+def usable_cores() -> int:
+    """The number of CPU cores this process may run on."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
-    if args.cpu_devices:
-        jax.config.update("jax_num_cpu_devices", args.cpu_devices)
+    cpu_devices = args.cpu_devices or (usable_cores() if args.num_processes == 1 else 1)
+    jax.config.update("jax_num_cpu_devices", cpu_devices)
+    jax.config.update("jax_enable_x64", True)     # this process computes in float64 throughout
     if args.coordinator:
         initialize_distributed(args.coordinator, args.num_processes, args.process_id)
-    import jaxpto
-
     from .batch import run_batch
     from .random_scenarios import SETTINGS, random_scenarios
     from .stats import summarise, table
@@ -95,7 +100,7 @@ def main(argv=None) -> int:
         traffic = dataclasses.replace(SETTINGS[setting], **overrides)
         scenarios = random_scenarios(jax.random.key(args.seed), args.n, traffic)
         for name in planners(args):
-            result = run_batch(scenarios, jaxpto.Planner(cfg, name), chunk_size=args.chunk,
+            result = run_batch(scenarios, make_policy(name, cfg), chunk_size=args.chunk,
                                progress=not args.no_progress)
             key = (name, setting)
             summaries[key] = summarise(result.metrics)

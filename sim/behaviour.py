@@ -37,12 +37,12 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from jaxpto.road import LANES, lane_index
 from jaxpto.validation import as_floats, check_nonnegative, check_positive
 
 from .traffic import IDMParams, find_leaders, idm_acceleration
-
-LANES = (-10.0, -6.0, -2.0)   # m, lane centre lines (SPEC §1)
 
 
 class Behaviour(NamedTuple):
@@ -63,10 +63,10 @@ class Behaviour(NamedTuple):
 
     @classmethod
     def idm_only(cls, n: int, v_des=None) -> "Behaviour":
-        """Every mode off for n SVs: the paper's IDM-only traffic."""
-        inf, zero = jnp.full((n,), jnp.inf), jnp.zeros((n,))
-        off = jnp.zeros((n,), bool)
-        return cls(inf, zero, zero, inf, zero if v_des is None else jnp.asarray(v_des, float), off, off)
+        """Every mode off for n SVs: the paper's IDM-only traffic (v_des: the v_des_new entries,
+        default 0; traced values stay traced)."""
+        inf, zero, off = np.full((n,), np.inf), np.zeros((n,)), np.zeros((n,), bool)
+        return cls(inf, zero, zero, inf, zero if v_des is None else v_des, off, off)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,13 +141,13 @@ def _quintic(tau):
     return tau ** 3 * (10.0 - 15.0 * tau + 6.0 * tau ** 2), 30.0 * tau ** 2 * (1.0 - tau) ** 2
 
 
-def _neighbours(x, y_lane, cx, cy, cy_target, cv, exclude, half_width):
+def neighbours(x, y_lane, cx, cy, cy_target, cv, exclude, half_width):
     """Nearest vehicle ahead of and behind position x in the lane centred at y_lane.
 
     x, y_lane: (n, k) query points; cx, cy, cy_target, cv (c,) candidate vehicles (a vehicle
     is in the lanes of both cy and cy_target); exclude (n, c) bool.
     Returns gap_ahead, v_ahead, gap_behind (centre distances, inf if none), index_behind
-    (n, k); v_ahead is 0 without a leader (unused then).
+    (n, k); v_ahead and index_behind are arbitrary where there is no such vehicle.
     """
     in_lane = ((jnp.abs(cy - y_lane[..., None]) <= half_width)
                | (jnp.abs(cy_target - y_lane[..., None]) <= half_width)) & ~exclude[:, None, :]
@@ -158,17 +158,57 @@ def _neighbours(x, y_lane, cx, cy, cy_target, cv, exclude, half_width):
     return jnp.min(ahead, -1), cv[lead], jnp.min(behind, -1), follow
 
 
+class LaneChangeOptions(NamedTuple):
+    """The MOBIL view of moving right or left, per decider (d, 2): incentive (m/s^2), allowed
+    (there is room and it is safe), follower (index of the new follower among the candidate
+    vehicles; any value where there is none), gap_lead (centre distance to the new leader,
+    inf if none), a_self_new (the decider's IDM acceleration behind the new leader)."""
+
+    incentive: jax.Array
+    allowed: jax.Array
+    follower: jax.Array
+    gap_lead: jax.Array
+    a_self_new: jax.Array
+
+
+def lane_change_options(x, v, v_des, a_self, y_target, cx, cy, cy_target, cv, c_vdes, exclude,
+                        p: BehaviourParams) -> LaneChangeOptions:
+    """MOBIL (module docstring) for d deciders at x (d,) with speed v (d,), desired speed
+    v_des (d,) and current IDM acceleration a_self (d,), moving to the lane centres y_target
+    (d, 2), among the candidate vehicles cx, cy, cy_target, cv, c_vdes (c,) (a vehicle is in
+    the lanes of both cy and cy_target); exclude (d, c) bool: the decider itself."""
+    L, idm = p.idm.length, p.idm
+    gap_lead, v_lead, gap_follow, follower = neighbours(
+        jnp.broadcast_to(x[:, None], y_target.shape), y_target, cx, cy, cy_target, cv, exclude,
+        idm.lane_half_width)
+    a_self_new = idm_acceleration(v[:, None], v_des[:, None], gap_lead - L, v[:, None] - v_lead, idm)
+    v_f, vdes_f = cv[follower], c_vdes[follower]
+    has_follower = jnp.isfinite(gap_follow)
+    # the new follower before (behind the new leader) and after (behind the decider) the change
+    a_f = idm_acceleration(v_f, vdes_f, gap_follow + gap_lead - L, v_f - v_lead, idm)
+    a_f_new = idm_acceleration(v_f, vdes_f, gap_follow - L, v_f - v[:, None], idm)
+    a_f, a_f_new = jnp.where(has_follower, a_f, 0.0), jnp.where(has_follower, a_f_new, 0.0)
+    incentive = a_self_new - a_self[:, None] + p.politeness * (a_f_new - a_f)
+    room = (gap_lead - L >= idm.s0) & (gap_follow - L >= idm.s0)
+    safe = (a_f_new >= -p.b_safe) & (a_self_new >= -p.b_safe)
+    return LaneChangeOptions(incentive, room & safe, follower, gap_lead, a_self_new)
+
+
+def adjacent_lanes(y, lanes):
+    """The lanes right and left of the lane nearest to y (any shape): (index (..., 2), exists
+    (..., 2) bool, centre (..., 2) m), lanes sorted from right to left."""
+    lanes = jnp.sort(jnp.asarray(lanes))
+    target = lane_index(y, lanes)[..., None] + jnp.array([-1, 1])
+    exists = (target >= 0) & (target < lanes.size)
+    return target, exists, lanes[jnp.clip(target, 0, lanes.size - 1)]
+
+
 def _lane_decisions(state: TrafficState, v_des, behaviour: Behaviour, ego, t, p: BehaviourParams):
     """Per SV: whether a lane change starts now and its target lane centre (n,)."""
     svs = state.svs
     n = svs.shape[0]
-    lanes = jnp.asarray(p.lanes)
     ox, oy, vx = svs[:, 0], svs[:, 1], svs[:, 2]
-    lane = jnp.argmin(jnp.abs(oy[:, None] - lanes), axis=1)                # (n,)
-    side = jnp.array([-1, 1])
-    target = lane[:, None] + side                                           # (n, 2) right, left
-    exists = (target >= 0) & (target < lanes.size)
-    y_target = lanes[jnp.clip(target, 0, lanes.size - 1)]
+    target, exists, y_target = adjacent_lanes(oy, p.lanes)                 # (n, 2) right, left
     # every vehicle: the SVs and the EV (speed along x); the EV's desired speed is its speed
     ego_vx = ego[3] * jnp.cos(ego[2])
     cx, cy = jnp.concatenate([ox, ego[:1]]), jnp.concatenate([oy, ego[1:2]])
@@ -176,32 +216,20 @@ def _lane_decisions(state: TrafficState, v_des, behaviour: Behaviour, ego, t, p:
     c_vdes = jnp.concatenate([v_des, ego_vx[None]])
     _, own_target = _lanes_held(state, t, p.change_duration)
     cy_target = jnp.concatenate([own_target, ego[1:2]])
-    exclude = jnp.eye(n, n + 1, dtype=bool)
     L, idm = p.idm.length, p.idm
-    gap_lead, v_lead, gap_follow, follower = _neighbours(
-        jnp.broadcast_to(ox[:, None], (n, 2)), y_target, cx, cy, cy_target, cv, exclude,
-        idm.lane_half_width)
     gap_now, v_lead_now = find_leaders(svs, ego, idm, own_target)
     a_self = idm_acceleration(vx, v_des, gap_now, vx - v_lead_now, idm)
-    a_self_new = idm_acceleration(vx[:, None], v_des[:, None], gap_lead - L, vx[:, None] - v_lead, idm)
-    v_f, vdes_f = cv[follower], c_vdes[follower]
-    has_follower = jnp.isfinite(gap_follow)
-    # the new follower before (behind the new leader) and after (behind this SV) the change
-    a_f = idm_acceleration(v_f, vdes_f, gap_follow + gap_lead - L, v_f - v_lead, idm)
-    a_f_new = idm_acceleration(v_f, vdes_f, gap_follow - L, v_f - vx[:, None], idm)
-    a_f, a_f_new = jnp.where(has_follower, a_f, 0.0), jnp.where(has_follower, a_f_new, 0.0)
-    incentive = a_self_new - a_self[:, None] + p.politeness * (a_f_new - a_f)
-    room = (gap_lead - L >= idm.s0) & (gap_follow - L >= idm.s0)
-    safe = (a_f_new >= -p.b_safe) & (a_self_new >= -p.b_safe)
-    mobil = exists & room & safe & (incentive > p.gain_threshold)
+    options = lane_change_options(ox, vx, v_des, a_self, y_target, cx, cy, cy_target, cv, c_vdes,
+                                  jnp.eye(n, n + 1, dtype=bool), p)
+    mobil = exists & options.allowed & (options.incentive > p.gain_threshold)
     mobil &= behaviour.lane_changes[:, None]
-    best = jnp.argmax(jnp.where(mobil, incentive, -jnp.inf), axis=1)
+    best = jnp.argmax(jnp.where(mobil, options.incentive, -jnp.inf), axis=1)
     # cut-in: the EV in an adjacent lane, this SV ahead of it within the gap window and
     # nobody in between (its new follower is the EV)
-    ego_lane = jnp.argmin(jnp.abs(ego[1] - lanes))
+    ego_lane = lane_index(ego[1], p.lanes)
     bumper_gap = ox - ego[0] - L
-    to_ego = ((target == ego_lane) & exists & (follower == n) & (gap_lead - L >= idm.s0)
-              & (a_self_new >= -p.b_safe))                                  # (n, 2)
+    to_ego = ((target == ego_lane) & exists & (options.follower == n) & (options.gap_lead - L >= idm.s0)
+              & (options.a_self_new >= -p.b_safe))                          # (n, 2)
     cut_in = (behaviour.cut_in & ~state.cut_in_done & jnp.any(to_ego, axis=1)
               & (bumper_gap >= p.cut_in_gap[0]) & (bumper_gap <= p.cut_in_gap[1]))
     direction = jnp.where(cut_in, jnp.argmax(to_ego, axis=1), best)

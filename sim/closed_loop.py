@@ -1,17 +1,18 @@
 """The closed loop (SPEC §7): a `lax.scan` over control steps, one compiled program.
 
-Each step perceives (inside the planner), plans every candidate as a batch lane, applies
-u_0 through the RK4 plant, moves the SVs (IDM and the scenario's behaviour modes), and logs what the metrics and the Rerun
-recording need. `simulate` is the pure episode function (vmap it over scenarios of the same
-size); `run_episode` compiles it, runs it, times the planner step as a car would call it
-(compiled, from Python, at every recorded state) and returns an `EpisodeLog`.
+Each step asks the policy (`jaxpto.policy.Policy`: the planner, or a baseline driver of
+`sim.drivers`) for its input, applies it through the RK4 plant, moves the SVs (IDM and the
+scenario's behaviour modes), and records the states, the input and the policy's info.
+`simulate` is the pure episode function (vmap it over scenarios of the same size);
+`run_episode` compiles it, runs it, times the policy's step as a car would call it (compiled,
+from Python, at every recorded state) and returns an `EpisodeLog`.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import time
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -19,129 +20,137 @@ import numpy as np
 
 import jaxpto
 from jaxpto.compile import jit
-from jaxpto.config import PlannerConfig, SolverOptions
+from jaxpto.config import PlannerConfig
 from jaxpto.model import rk4_step
-from jaxpto.planner import plan_step
+from jaxpto.policy import Policy
+from jaxpto.precision import in_float64, require_float64
 
 from . import behaviour as traffic
 from .behaviour import BehaviourParams, TrafficState
 from .scenario import Scenario
 
 
-class StepLog(NamedTuple):
-    """What one closed-loop step records (K steps stack a leading axis on each field).
+class EpisodeCarry(NamedTuple):
+    """What one closed-loop step hands to the next: ego (5,) the EV state, traffic the SVs'
+    TrafficState, policy_state the policy's state."""
 
-    ego (5,), svs (n, 4): states before the step; u (2,) applied input; choice (), y_goal (),
-    v_ref () the chosen candidate and its target; plan_x (B, N+1, 5), plan_u (B, N, 2);
-    status, iterations, cost, admissible, score, min_h (B,); sub_costs (B, 4);
-    no_safe_candidate (); perceived_index (M,) (-1: none)."""
+    ego: jax.Array
+    traffic: TrafficState
+    policy_state: Any
+
+
+class Rollout(NamedTuple):
+    """One episode of K steps: ego (K+1, 5) and svs (K+1, n, 4) the states x_0..x_K; inputs
+    (K, 2) the applied u_0..u_{K-1}; info the policy's info of every step (a leading K axis
+    on each leaf; a `jaxpto.Plan` for the planner)."""
 
     ego: jax.Array
     svs: jax.Array
-    u: jax.Array
-    choice: jax.Array
-    y_goal: jax.Array
-    v_ref: jax.Array
-    plan_x: jax.Array
-    plan_u: jax.Array
-    status: jax.Array
-    iterations: jax.Array
-    cost: jax.Array
-    admissible: jax.Array
-    score: jax.Array
-    min_h: jax.Array
-    sub_costs: jax.Array
-    no_safe_candidate: jax.Array
-    perceived_index: jax.Array
+    inputs: jax.Array
+    info: Any
 
 
-def simulate(scenario: Scenario, targets, memory, cfg: PlannerConfig, opts: SolverOptions,
-             traffic_params: BehaviourParams = BehaviourParams()):
-    """Run one episode; pure (jit/vmap it). targets (B, 2); memory: the planner's initial
-    memory. Returns (StepLog with a leading K axis, final ego (5,), final svs (n, 4))."""
+def simulate(scenario: Scenario, policy: Policy,
+             traffic_params: BehaviourParams = BehaviourParams(), policy_state=None) -> Rollout:
+    """Run one episode; pure (jit/vmap it, the policy and traffic_params static).
+    policy_state: the policy's state at t = 0 (default: policy.init(ego, svs) of the scenario).
+    It needs JAX's 64-bit mode (`jaxpto.precision`)."""
+    require_float64("sim.simulate")
+    dt = scenario.dt
 
-    def step(carry, k):
-        ego, traffic_state, mem = carry
-        svs = traffic_state.svs
-        plan, mem = plan_step(mem, ego, svs, targets, cfg, opts)
-        ego_next = rk4_step(ego, plan.u0, cfg.dt)
-        traffic_next = traffic.step(traffic_state, scenario.sv_v_des, scenario.behaviour, ego,
-                                    k * scenario.dt, scenario.dt, traffic_params)
-        record = StepLog(ego, svs, plan.u0, plan.choice, plan.y_goal, plan.v_ref, plan.x, plan.u,
-                         plan.status, plan.iterations, plan.cost, plan.admissible, plan.score,
-                         plan.min_h, plan.sub_costs, plan.no_safe_candidate, plan.perceived_index)
-        return (ego_next, traffic_next, mem), record
+    def step(carry: EpisodeCarry, k):
+        svs = carry.traffic.svs
+        u0, policy_state, info = policy.step(carry.policy_state, carry.ego, svs)
+        ego_next = rk4_step(carry.ego, u0, dt)
+        traffic_next = traffic.step(carry.traffic, scenario.sv_v_des, scenario.behaviour, carry.ego,
+                                    k * dt, dt, traffic_params)
+        return EpisodeCarry(ego_next, traffic_next, policy_state), (carry.ego, svs, u0, info)
 
-    start = (scenario.ego, TrafficState.initial(scenario.svs), memory)
-    (ego, traffic_state, _), steps = jax.lax.scan(step, start, jnp.arange(scenario.n_steps))
-    return steps, ego, traffic_state.svs
+    if policy_state is None:
+        policy_state = policy.init(scenario.ego, scenario.svs)
+    start = EpisodeCarry(scenario.ego, TrafficState.initial(scenario.svs), policy_state)
+    final, (ego, svs, inputs, info) = jax.lax.scan(step, start, jnp.arange(scenario.n_steps))
+    return Rollout(jnp.concatenate([ego, final.ego[None]]), jnp.concatenate([svs, final.traffic.svs[None]]),
+                   inputs, info)
 
 
-_simulate_jit = jit(simulate, static_argnames=("cfg", "opts", "traffic_params"))
+_simulate_jit = jit(simulate, static_argnames=("policy", "traffic_params"))
+_policy_step_jit = jit(lambda policy, state, ego, svs: policy.step(state, ego, svs), static_argnums=0)
 _compiled: dict = {}   # (static args, shapes) -> compiled episode, so reruns skip compilation
 
 
-def _compile(args, cfg, opts, traffic_params):
-    """The compiled episode for these shapes and static arguments, and its compile time (s)."""
+def _compile(args: tuple, policy: Policy, traffic_params: BehaviourParams):
+    """The compiled episode for these arguments' shapes and the static arguments, and its
+    compile time (s). args: (scenario, policy_state)."""
     leaves, treedef = jax.tree.flatten(args)
-    key = (cfg, opts, traffic_params, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
+    key = (policy, traffic_params, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
     if key in _compiled:
         return _compiled[key], 0.0
     start = time.perf_counter()
-    _compiled[key] = _simulate_jit.lower(*args, cfg=cfg, opts=opts, traffic_params=traffic_params).compile()
+    _compiled[key] = _simulate_jit.lower(args[0], policy=policy, traffic_params=traffic_params,
+                                         policy_state=args[1]).compile()
     return _compiled[key], time.perf_counter() - start
 
 
 @dataclasses.dataclass(frozen=True)
 class EpisodeLog:
-    """One episode (K steps, B candidates, n SVs), as numpy arrays.
+    """One episode (K steps, n SVs), as numpy arrays.
 
-    ego (K+1, 5) and svs (K+1, n, 4): states x_0..x_K; inputs (K, 2); steps: the StepLog
-    of every step (leading axis K); targets (B, 2) the candidates' (y_goal, v_ref);
-    cfg, planner name; solve_times (K,) s: the compiled planner step called from Python
-    at each recorded state; episode_wall_s, compile_s: the whole compiled episode
-    (compile_s is 0 when an earlier run with the same shapes compiled it).
+    ego (K+1, 5) and svs (K+1, n, 4): states x_0..x_K; inputs (K, 2); info: the policy's
+    info of every step (leading axis K; a `jaxpto.Plan` for the planner); policy: the
+    `jaxpto.policy.Policy` that drove; solve_times (K,) s: its compiled step called from
+    Python at each recorded state (None if not measured); episode_wall_s, compile_s: the
+    whole compiled episode (compile_s is 0 when an earlier run with the same shapes compiled it).
     """
 
     ego: np.ndarray
     svs: np.ndarray
     inputs: np.ndarray
-    steps: StepLog
-    targets: np.ndarray
-    cfg: PlannerConfig
-    planner: str
+    info: Any
+    policy: Policy
     solve_times: np.ndarray | None
     episode_wall_s: float
     compile_s: float
 
-    # the fields `sim.metrics.episode_metrics` reads
-    admissible = property(lambda self: self.steps.admissible)
-    y_goal = property(lambda self: self.steps.y_goal)
-    v_goal = property(lambda self: self.cfg.v_goal)
-    dt = property(lambda self: self.cfg.dt)
-    n_perceived = property(lambda self: self.cfg.n_perceived)
-    ell_a = property(lambda self: self.cfg.ell_a)
-    ell_b = property(lambda self: self.cfg.ell_b)
-    n_steps = property(lambda self: self.inputs.shape[0])
+    @property
+    def cfg(self) -> PlannerConfig:
+        return self.policy.cfg
+
+    @property
+    def name(self) -> str:
+        return self.policy.name
+
+    @property
+    def n_steps(self) -> int:
+        return self.inputs.shape[0]
 
 
-def time_planner_steps(planner: jaxpto.Planner, ego, svs) -> np.ndarray:
-    """Wall time (s) of each compiled planner step called from Python on the recorded
-    states ego (K, 5), svs (K, n, 4), warm-started step by step as in the episode.
-    The first call (compilation) is made before timing."""
-    memory = planner.init(ego[0])
-    jax.block_until_ready(planner.step(memory, ego[0], svs[0]))
+def time_policy_steps(policy: Policy, ego, svs) -> np.ndarray:
+    """Wall time (s) of each compiled policy step called from Python on the recorded states
+    ego (K, 5), svs (K, n, 4), its state carried step by step as in the episode. The first
+    call (compilation) is made before timing."""
+    state = policy.init(jnp.asarray(ego[0]), jnp.asarray(svs[0]))
+    jax.block_until_ready(_policy_step_jit(policy, state, ego[0], svs[0]))
     times = np.empty(len(ego))
     for k in range(len(ego)):
         start = time.perf_counter()
-        plan, memory = planner.step(memory, ego[k], svs[k])
-        jax.block_until_ready(plan.u0)
+        u0, state, _ = _policy_step_jit(policy, state, ego[k], svs[k])
+        jax.block_until_ready(u0)
         times[k] = time.perf_counter() - start
     return times
 
 
+def as_policy(driver) -> Policy:
+    """A `jaxpto.Planner` as its policy, a policy as itself; ValueError for anything else."""
+    if isinstance(driver, jaxpto.Planner):
+        return driver.policy()
+    if isinstance(driver, Policy) and isinstance(getattr(driver, "cfg", None), PlannerConfig):
+        return driver
+    raise ValueError(f"expected a jaxpto.Planner or a policy (jaxpto.policy.Policy), got {type(driver).__name__}")
+
+
 def check_dt(dt: float, cfg: PlannerConfig) -> None:
-    """ValueError unless a scenario's step dt (s) is the planner's."""
+    """ValueError unless a scenario's step dt (s) is the policy's."""
     if abs(dt - cfg.dt) > 1e-12:
         raise ValueError(f"scenario dt ({dt} s) differs from the planner's dt ({cfg.dt} s)")
 
@@ -152,33 +161,30 @@ def check_traffic_params(traffic_params) -> None:
         raise ValueError(f"traffic_params must be a sim.BehaviourParams, got {type(traffic_params).__name__}")
 
 
-def run_episode(scenario: Scenario, planner: jaxpto.Planner, *, time_steps: bool = True,
+@in_float64
+def run_episode(scenario: Scenario, driver, *, time_steps: bool = True,
                 traffic_params: BehaviourParams = BehaviourParams()) -> EpisodeLog:
-    """Run `scenario` in closed loop with `planner`, as one compiled program.
+    """Run `scenario` in closed loop with `driver` (a `jaxpto.Planner` or any policy), as one
+    compiled program.
 
-    time_steps: also measure the planner's per-step latency (T_solve) by calling its
-    compiled step from Python at every recorded state (what a car does at 10 Hz).
+    time_steps: also measure the policy's per-step latency (T_solve) by calling its compiled
+    step from Python at every recorded state (what a car does at 10 Hz).
     traffic_params: the SVs' IDM and lane-change parameters (`sim.BehaviourParams`).
     """
     if not isinstance(scenario, Scenario):
         raise ValueError(f"scenario must be a sim.Scenario, got {type(scenario).__name__}")
-    if not isinstance(planner, jaxpto.Planner):
-        raise ValueError(f"planner must be a jaxpto.Planner, got {type(planner).__name__}")
+    policy = as_policy(driver)
     check_traffic_params(traffic_params)
-    check_dt(scenario.dt, planner.cfg)
+    check_dt(scenario.dt, policy.cfg)
     if np.ndim(scenario.ego) != 1:
         raise ValueError("run_episode runs one scenario; vmap `simulate` for a batch")
-    targets = jnp.asarray(planner.targets)
-    memory = planner.init(np.asarray(scenario.ego))
-    args = (scenario, targets, memory)
-    compiled, compile_s = _compile(args, planner.cfg, planner.options, traffic_params)
+    # the initial state outside the program, as a car computes it before its first step
+    args = (scenario, policy.init(scenario.ego, scenario.svs))
+    compiled, compile_s = _compile(args, policy, traffic_params)
     start = time.perf_counter()
-    steps, ego_K, svs_K = jax.block_until_ready(compiled(*args))
+    rollout = jax.block_until_ready(compiled(args[0], policy_state=args[1]))
     wall_s = time.perf_counter() - start
-    steps, ego_K, svs_K = jax.device_get((steps, ego_K, svs_K))
-    solve_times = time_planner_steps(planner, steps.ego, steps.svs) if time_steps else None
-    return EpisodeLog(
-        ego=np.concatenate([steps.ego, ego_K[None]]), svs=np.concatenate([steps.svs, svs_K[None]]),
-        inputs=steps.u, steps=steps, targets=np.asarray(planner.targets), cfg=planner.cfg,
-        planner=planner.candidates, solve_times=solve_times, episode_wall_s=wall_s,
-        compile_s=compile_s)
+    rollout = jax.device_get(rollout)
+    solve_times = time_policy_steps(policy, rollout.ego[:-1], rollout.svs[:-1]) if time_steps else None
+    return EpisodeLog(ego=rollout.ego, svs=rollout.svs, inputs=rollout.inputs, info=rollout.info,
+                      policy=policy, solve_times=solve_times, episode_wall_s=wall_s, compile_s=compile_s)

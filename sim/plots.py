@@ -6,8 +6,8 @@
 - `target_lane.png`: the chosen candidate's lane against time, one row per planner;
 - `solve_time.png`: the planning step's wall time (ms) against time (planners that measured it);
 - `snapshots_<name>.png` per planner: the road, the EV (red) and SV (yellow: perceived,
-  blue: not) footprints and every candidate's planned path (chosen red, admissible grey,
-  inadmissible faint), at four times (t = 0, 5, 10, 15 s for a 20 s episode).
+  blue: not) footprints and, for a planner, every candidate's planned path (chosen red,
+  admissible grey, inadmissible faint), at four times (t = 0, 5, 10, 15 s for a 20 s episode).
 
 `write_batch_figures(episodes, out_dir)` writes, for {(planner, traffic setting): per-episode
 metrics of `run_batch`}, `batch_<setting>.png`: per metric of `sim.stats.DISTRIBUTIONS`,
@@ -24,8 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpto.planner import Plan
+from jaxpto.road import lane_index
+
 from .closed_loop import EpisodeLog
 from .geometry import footprint_corners
+from .metrics import perceived_indices
 
 EV_COLOR = "#e62828"
 SV_PERCEIVED_COLOR = "#f0c800"
@@ -52,11 +56,6 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
-def _lane_index(y, lanes) -> np.ndarray:
-    """Index of the lane centre nearest to y (m), 0 = the rightmost (lowest y)."""
-    return np.argmin(np.abs(np.asarray(y, float)[..., None] - np.sort(np.asarray(lanes))), axis=-1)
-
-
 def _time(log: EpisodeLog, n: int) -> np.ndarray:
     """t_k = k dt (s) for k = 0..n-1."""
     return np.arange(n) * log.cfg.dt
@@ -80,7 +79,7 @@ def target_lane_figure(logs: Mapping[str, EpisodeLog], path: Path) -> Path:
     axes = fig.subplots(len(logs), 1, sharex=True, squeeze=False)[:, 0]
     for ax, (name, log) in zip(axes, logs.items()):
         lanes = log.cfg.lanes
-        ax.step(_time(log, log.n_steps), _lane_index(log.steps.y_goal, lanes), where="post")
+        ax.step(_time(log, log.n_steps), np.asarray(lane_index(log.info.y_goal, lanes)), where="post")
         ax.set_yticks(range(len(lanes)), [f"{i} ({y:g} m)" for i, y in enumerate(sorted(lanes))])
         ax.set_ylim(-0.5, len(lanes) - 0.5)
         ax.set_ylabel(name.upper())
@@ -109,13 +108,14 @@ def snapshot_steps(log: EpisodeLog, count: int = 4) -> np.ndarray:
     return np.unique(np.floor(np.linspace(0, log.n_steps, count + 1)[:-1]).astype(int))
 
 
-def _draw_snapshot(ax, log: EpisodeLog, k: int, name: str) -> None:
-    """Road, footprints and candidates' paths at step k on the axis `ax` (m, equal aspect)."""
+def _draw_snapshot(ax, log: EpisodeLog, k: int, name: str, perceived_index) -> None:
+    """Road, footprints and candidates' paths at step k on the axis `ax` (m, equal aspect);
+    perceived_index (M,): the SVs perceived at step k (-1: none)."""
     from matplotlib.patches import Polygon
 
-    steps, cfg = log.steps, log.cfg
+    info, cfg = log.info, log.cfg
     x_ev = log.ego[k]
-    plan = steps.plan_x[k]                                         # (B, N+1, 5)
+    plan = info.x[k] if isinstance(info, Plan) else x_ev[None, None]    # (B, N+1, 5)
     x_lo, x_hi = x_ev[0] - 25.0, max(plan[..., 0].max(), x_ev[0] + 40.0) + 10.0
     lanes = np.sort(np.asarray(cfg.lanes, float))
     half = 0.5 * (np.min(np.diff(lanes)) if len(lanes) > 1 else 4.0)
@@ -124,19 +124,20 @@ def _draw_snapshot(ax, log: EpisodeLog, k: int, name: str) -> None:
     for y in 0.5 * (lanes[1:] + lanes[:-1]):
         ax.axhline(y, color="0.5", lw=0.8, ls=(0, (6, 6)))
 
-    perceived = set(int(i) for i in steps.perceived_index[k] if i >= 0)
+    perceived = set(int(i) for i in perceived_index if i >= 0)
     for i, sv in enumerate(log.svs[k]):
         corners = np.asarray(footprint_corners(sv[0], sv[1], 0.0))
         color = SV_PERCEIVED_COLOR if i in perceived else SV_OTHER_COLOR
         ax.add_patch(Polygon(corners, closed=True, fc=color, ec="k", lw=0.6, zorder=3))
-    for b in range(plan.shape[0]):
-        if b == steps.choice[k]:
-            continue
-        ax.plot(plan[b, :, 0], plan[b, :, 1], color=CANDIDATE_COLOR, lw=1.0, zorder=2,
-                alpha=0.9 if steps.admissible[k, b] else 0.25,
-                ls="-" if steps.admissible[k, b] else "--")
-    chosen = plan[steps.choice[k]]
-    ax.plot(chosen[:, 0], chosen[:, 1], color=CHOSEN_COLOR, lw=1.8, zorder=4)
+    if isinstance(info, Plan):
+        for b in range(plan.shape[0]):
+            if b == info.choice[k]:
+                continue
+            ax.plot(plan[b, :, 0], plan[b, :, 1], color=CANDIDATE_COLOR, lw=1.0, zorder=2,
+                    alpha=0.9 if info.admissible[k, b] else 0.25,
+                    ls="-" if info.admissible[k, b] else "--")
+        chosen = plan[info.choice[k]]
+        ax.plot(chosen[:, 0], chosen[:, 1], color=CHOSEN_COLOR, lw=1.8, zorder=4)
     ev = np.asarray(footprint_corners(x_ev[0], x_ev[1], x_ev[2]))
     ax.add_patch(Polygon(ev, closed=True, fc=EV_COLOR, ec="k", lw=0.6, zorder=5))
 
@@ -144,7 +145,7 @@ def _draw_snapshot(ax, log: EpisodeLog, k: int, name: str) -> None:
     ax.set_ylim(lanes[0] - half - 1.0, lanes[-1] + half + 1.0)
     ax.set_aspect("equal")
     ax.set_title(f"{name.upper()}, t = {k * cfg.dt:.1f} s: v = {x_ev[3]:.1f} m/s, target lane "
-                 f"{_lane_index(steps.y_goal[k], lanes)}, v_ref = {steps.v_ref[k]:g} m/s",
+                 f"{int(lane_index(info.y_goal[k], lanes))}, v_ref = {info.v_ref[k]:g} m/s",
                  fontsize=9)
     ax.set_ylabel("y (m)")
 
@@ -154,8 +155,9 @@ def snapshots_figure(log: EpisodeLog, name: str, path: Path) -> Path:
     ks = snapshot_steps(log)
     fig = _figure(figsize=(11, 0.4 + 1.9 * len(ks)), layout="constrained")
     axes = fig.subplots(len(ks), 1, squeeze=False)[:, 0]
+    perceived = perceived_indices(log)
     for ax, k in zip(axes, ks):
-        _draw_snapshot(ax, log, int(k), name)
+        _draw_snapshot(ax, log, int(k), name, perceived[k])
     axes[-1].set_xlabel("x (m)")
     return _save(fig, path)
 
@@ -164,7 +166,7 @@ def write_figures(logs: EpisodeLog | Mapping[str, EpisodeLog], out_dir) -> list[
     """Write the PNG figures (module docstring) of {name: EpisodeLog} (or one EpisodeLog,
     named by its planner) into out_dir (created if missing). Returns the paths written."""
     if isinstance(logs, EpisodeLog):
-        logs = {logs.planner: logs}
+        logs = {logs.name: logs}
     if not isinstance(logs, Mapping) or not logs:
         raise ValueError("logs must be an EpisodeLog or a non-empty dict {name: EpisodeLog}")
     for name, log in logs.items():

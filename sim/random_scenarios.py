@@ -18,7 +18,10 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
-from .behaviour import LANES, Behaviour
+from jaxpto.precision import in_float64
+from jaxpto.road import LANES
+
+from .behaviour import Behaviour
 from .geometry import LENGTH
 from .scenario import DT, Scenario
 from .traffic import IDMParams
@@ -113,6 +116,7 @@ def _sample(key, s: TrafficSettings) -> Scenario:
 _sample_batch = jax.jit(jax.vmap(_sample, in_axes=(0, None)), static_argnums=1)
 
 
+@in_float64
 def random_scenarios(key, n_scenarios: int, settings: TrafficSettings = TrafficSettings()) -> Scenario:
     """n_scenarios random scenarios as one batched Scenario (a leading axis on every array).
 

@@ -41,11 +41,12 @@ def _cell(value) -> str:
 def table(results: dict, preset: str) -> str:
     """A Markdown table: for each planner in `results` ({name: metrics dict}), our row (its
     source names the preset unless it is `default`) followed by the paper's and the
-    reference's rows for comparison."""
+    reference's rows for comparison; a baseline driver's row (source "baseline") stands alone."""
     header = "| planner | source | " + " | ".join(COLUMNS) + " |"
     lines = [header, "|" + "---|" * (len(COLUMNS) + 2)]
     for name, metrics in results.items():
-        rows = [("jaxpto" + ("" if preset == "default" else f" ({preset})"), metrics)]
+        ours = "jaxpto" if name in PAPER else "baseline"
+        rows = [(ours + ("" if preset == "default" else f" ({preset})"), metrics)]
         if name in PAPER:
             rows += [("paper", PAPER[name]), ("reference", REFERENCE[name])]
         for source, values in rows:

@@ -4,11 +4,12 @@
 viewer it spawns) with a blueprint: one tab per planner (the scene above, the plots
 below) and, for several planners, a tab comparing their cruise errors. `log_episode(log,
 root)` logs one episode into the current recording. Everything is sent column-wise
-(`rr.send_columns`, one call per entity), so a 20 s PTO6 episode logs in well under a second.
+(`rr.send_columns`, one call per entity), not row by row.
 
 Timeline `sim_time` (a duration, s): state k at t = k dt, k = 0..K; the plan made from
 state k at the same time. Scene coordinates: the road frame, x along the road, y to the
-left, in m. Entity paths, `<root>` being the planner's name (`pto1`, `pto3`, `pto6`):
+left, in m. Entity paths, `<root>` being the policy's name (`pto1`, `pto3`, `pto6`,
+`idm-mobil`, ...); the candidates, predictions, plan barrier and scores exist for a planner only:
 
 - `<root>/scene/road/edges` (static): the two road edges, `LineStrips2D`
 - `<root>/scene/road/lane_lines` (static): dashed lines between the lanes, `LineStrips2D`
@@ -37,11 +38,13 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from jaxpto.costs import barrier
 from jaxpto.model import predict_svs
+from jaxpto.planner import Plan
+from jaxpto.road import lane_index
 
 from .closed_loop import EpisodeLog
 from .geometry import footprint_corners
+from .metrics import barrier_now, perceived_indices
 
 TIMELINE = "sim_time"
 
@@ -71,14 +74,9 @@ def _lane_geometry(lanes) -> tuple[np.ndarray, np.ndarray]:
     return np.array([lanes[0] - half, lanes[-1] + half]), 0.5 * (lanes[1:] + lanes[:-1])
 
 
-def _target_labels(targets: np.ndarray, lanes) -> list[str]:
-    """Candidate targets (B, 2) [y_goal, v_ref] -> 'c<b>: lane i, v m/s'."""
-    return [f"c{b}: lane {_lane_index(y, lanes)}, {v:g} m/s" for b, (y, v) in enumerate(targets)]
-
-
-def _lane_index(y, lanes):
-    """Index of the lane centre nearest to y (scalar or array)."""
-    return np.argmin(np.abs(np.asarray(y, float)[..., None] - np.sort(np.asarray(lanes))), axis=-1)
+def _target_labels(targets, lanes) -> list[str]:
+    """Candidate targets ((y_goal, v_ref), ...) -> 'c<b>: lane i, v m/s'."""
+    return [f"c{b}: lane {int(lane_index(y, lanes))}, {v:g} m/s" for b, (y, v) in enumerate(targets)]
 
 
 def _send_scalars(path: str, times: np.ndarray, values: np.ndarray, recording) -> None:
@@ -109,13 +107,15 @@ def log_episode(log: EpisodeLog, root: str, *, recording: rr.RecordingStream | N
 
 
 def _log_scene(log: EpisodeLog, scene: str, rec) -> None:
-    """Road (static), EV, SVs, candidates' paths and SV predictions at t = k dt, k = 0..K."""
-    steps, cfg = log.steps, log.cfg
-    K, n, B = log.n_steps, log.svs.shape[1], log.targets.shape[0]
+    """Road (static), EV, SVs, and for a planner the candidates' paths and SV predictions, at
+    t = k dt, k = 0..K."""
+    info, cfg = log.info, log.cfg
+    K, n = log.n_steps, log.svs.shape[1]
     t = np.arange(K + 1) * cfg.dt                                                  # (K+1,) s
+    plan = info if isinstance(info, Plan) else None
 
     # road, spanning every position the episode shows
-    xs = np.concatenate([log.ego[:, 0], log.svs[..., 0].ravel(), steps.plan_x[..., 0].ravel()])
+    xs = np.concatenate([log.ego[:, 0], log.svs[..., 0].ravel()] + ([plan.x[..., 0].ravel()] if plan else []))
     x_lo, x_hi = np.floor(xs.min()) - 10.0, np.ceil(xs.max()) + 10.0
     edges, boundaries = _lane_geometry(cfg.lanes)
     rr.log(f"{scene}/road/edges", rr.LineStrips2D(
@@ -136,34 +136,40 @@ def _log_scene(log: EpisodeLog, scene: str, rec) -> None:
     # step's at the final state)
     svs = log.svs.reshape(-1, 4)
     sv = _closed(np.asarray(footprint_corners(svs[:, 0], svs[:, 1], 0.0)))
-    index = np.concatenate([steps.perceived_index, steps.perceived_index[-1:]])   # (K+1, M)
+    perceived_index = perceived_indices(log)                                       # (K, M)
+    index = np.concatenate([perceived_index, perceived_index[-1:]])                # (K+1, M)
     perceived = (index[:, :, None] == np.arange(n)).any(axis=1).reshape(-1, 1)    # ((K+1) n, 1)
     _send_strips(f"{scene}/svs", t, sv, np.full(K + 1, n), rec,
                  colors=np.where(perceived, SV_PERCEIVED_COLOR, SV_OTHER_COLOR),
                  radii=np.full(len(sv), THIN), labels=[f"{v:.1f} m/s" for v in svs[:, 2]])
+    if plan is not None:
+        _log_plans(log, plan, scene, t, rec)
 
-    # every candidate's path: K x B strips of N+1 points, none at the final state
-    chosen = np.arange(B) == steps.choice[:, None]                                 # (K, B)
+
+def _log_plans(log: EpisodeLog, plan: Plan, scene: str, t, rec) -> None:
+    """Every candidate's path (K x B strips of N+1 points) and the perceived SVs'
+    constant-velocity predictions, none at the final state."""
+    cfg, K = log.cfg, log.n_steps
+    B = plan.x.shape[1]
+    chosen = np.arange(B) == plan.choice[:, None]                                  # (K, B)
     colors = np.where(chosen[..., None], CHOSEN_COLOR,
-                      np.where(steps.admissible[..., None], ADMISSIBLE_COLOR, INADMISSIBLE_COLOR))
+                      np.where(plan.admissible[..., None], ADMISSIBLE_COLOR, INADMISSIBLE_COLOR))
     rr.log(f"{scene}/candidates", rr.LineStrips2D.from_fields(show_labels=False), static=True,
            recording=rec)
-    _send_strips(f"{scene}/candidates", t, steps.plan_x[..., :2].reshape(K * B, -1, 2),
+    _send_strips(f"{scene}/candidates", t, plan.x[..., :2].reshape(K * B, -1, 2),
                  [B] * K + [0], rec, colors=colors.reshape(-1, 4),
                  radii=np.where(chosen, THICK, THIN).ravel(),
-                 labels=_target_labels(log.targets, cfg.lanes) * K)
-
-    # the perceived SVs' constant-velocity predictions, none at the final state
-    k, m = np.nonzero(steps.perceived_index >= 0)                                  # (P,) each
-    now = log.svs[k, steps.perceived_index[k, m]]                                  # (P, 4)
+                 labels=_target_labels(log.policy.targets, cfg.lanes) * K)
+    k, m = np.nonzero(plan.perceived_index >= 0)                                   # (P,) each
+    now = log.svs[k, plan.perceived_index[k, m]]                                   # (P, 4)
     paths = np.asarray(predict_svs(now, cfg.horizon, cfg.dt))[..., :2].swapaxes(0, 1)  # (P, N+1, 2)
     _send_strips(f"{scene}/sv_predictions", t, paths, np.bincount(k, minlength=K + 1), rec,
                  colors=np.tile(PREDICTION_COLOR, (len(paths), 1)), radii=np.full(len(paths), THIN))
 
 
 def _log_plots(log: EpisodeLog, plots: str, root: str, rec) -> None:
-    """The time series: states at t = k dt (k = 0..K), the plans' values at k = 0..K-1."""
-    steps, cfg, K = log.steps, log.cfg, log.n_steps
+    """The time series: states at t = k dt (k = 0..K), the policy's values at k = 0..K-1."""
+    info, cfg, K = log.info, log.cfg, log.n_steps
     t = np.arange(K + 1) * cfg.dt                                                  # (K+1,) s
 
     def series(path, values, name, color, points=False, keep=None):
@@ -174,31 +180,29 @@ def _log_plots(log: EpisodeLog, plots: str, root: str, rec) -> None:
         _send_scalars(f"{plots}/{path}", t[:len(values)][keep], np.asarray(values)[keep], rec)
 
     series("speed/v", log.ego[:, 3], "v (m/s)", (80, 170, 255))
-    series("speed/v_ref", steps.v_ref, "v_ref, chosen (m/s)", (255, 160, 40))
+    series("speed/v_ref", info.v_ref, "v_ref, chosen (m/s)", (255, 160, 40))
     series("cruise_error", np.abs(log.ego[:, 3] - cfg.v_goal), f"|v - v_goal|, {root} (m/s)",
            (255, 90, 90))
     series("acceleration", log.inputs[:, 0], "a (m/s^2)", (120, 220, 120))
     # barrier of x_k against the SVs perceived at step k (inf, not logged, if none)
-    real = steps.perceived_index >= 0                                              # (K, M)
-    sv_k = log.svs[np.arange(K)[:, None], np.maximum(steps.perceived_index, 0)]    # (K, M, 4)
-    h_now = np.where(real, barrier(log.ego[:K, None, :], sv_k, cfg), np.inf).min(axis=1)
-    series("min_h/now", h_now, "min h, now", (240, 200, 0))
-    series("min_h/plan", steps.min_h[np.arange(K), steps.choice], "min h, chosen plan",
-           (255, 90, 90))
-    series("target_lane", _lane_index(steps.y_goal, cfg.lanes), "target lane (0 = right)",
+    series("min_h/now", barrier_now(log)[:K], "min h, now", (240, 200, 0))
+    series("target_lane", np.asarray(lane_index(info.y_goal, cfg.lanes)), "target lane (0 = right)",
            (200, 120, 255))
     if log.solve_times is not None:
         series("solve_time", 1e3 * np.asarray(log.solve_times), "T_solve (ms)", (160, 160, 160))
-    for b, label in enumerate(_target_labels(log.targets, cfg.lanes)):
-        series(f"score/c{b}", steps.score[:, b], label, PALETTE[b % len(PALETTE)], points=True,
-               keep=steps.admissible[:, b])
+    if isinstance(info, Plan):
+        series("min_h/plan", info.min_h[np.arange(K), info.choice], "min h, chosen plan", (255, 90, 90))
+        for b, label in enumerate(_target_labels(log.policy.targets, cfg.lanes)):
+            series(f"score/c{b}", info.score[:, b], label, PALETTE[b % len(PALETTE)], points=True,
+                   keep=info.admissible[:, b])
 
 
 def blueprint(logs: Mapping[str, EpisodeLog]) -> rrb.Blueprint:
     """One tab per episode root (its scene above a grid of its plots) and, for several
     episodes, a tab comparing their cruise errors."""
     def tab(root, log):
-        names = ["speed", "cruise_error", "acceleration", "min_h", "target_lane", "score"]
+        names = ["speed", "cruise_error", "acceleration", "min_h", "target_lane"]
+        names += ["score"] if isinstance(log.info, Plan) else []
         if log.solve_times is not None:
             names.insert(5, "solve_time")
         plots = [rrb.TimeSeriesView(origin=f"{root}/plots/{p}", name=p) for p in names]
@@ -219,7 +223,7 @@ def write_recording(logs: EpisodeLog | Mapping[str, EpisodeLog], path=None, *,
     each logged under its own entity root (see the module docstring).
     """
     if isinstance(logs, EpisodeLog):
-        logs = {logs.planner: logs}
+        logs = {logs.name: logs}
     if not isinstance(logs, Mapping) or not logs:
         raise ValueError("logs must be an EpisodeLog or a non-empty dict {name: EpisodeLog}")
     if path is None and not spawn:

@@ -4,8 +4,9 @@ modes (SPEC §7; the modes of `behaviour.py` go beyond the paper, which has none
 `Scenario` is a frozen dataclass registered as a JAX pytree: its arrays are the leaves
 (so `jit`, `vmap` and `jax.tree.map` see through it) and `duration`, `dt` are static.
 The constructor validates concrete inputs (shapes, finite values, desired speeds, no
-overlapping vehicles at t = 0) and raises `ValueError` naming the field; when any array is
-a tracer (a scenario built inside `jit` / `vmap`) it only stores them. Rebuilding a
+overlapping vehicles at t = 0), raises `ValueError` naming the field, and stores them as
+read-only float64 numpy arrays (whatever JAX's 64-bit mode); when any array is a tracer (a
+scenario built inside `jit` / `vmap`) it only stores them. Rebuilding a
 scenario from its leaves (`tree_unflatten`) never validates, so a stacked or transformed
 scenario (`stack_scenarios`, `tree.map`) may hold any shapes.
 
@@ -33,6 +34,8 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from jaxpto.precision import float64
 
 from .behaviour import Behaviour
 from .geometry import footprints_overlap, sv_overlap_matrix
@@ -109,7 +112,7 @@ class Scenario:
         arrays = [getattr(self, name) for name in _ARRAY_FIELDS]
         if any(_is_tracer(a) for a in arrays + list(self.behaviour or ())):   # inside jit/vmap
             for name, array in zip(_ARRAY_FIELDS, arrays):
-                object.__setattr__(self, name, jnp.asarray(array, dtype=float))
+                object.__setattr__(self, name, jnp.asarray(array))
             if self.behaviour is None:
                 object.__setattr__(self, "behaviour", Behaviour.idm_only(self.svs.shape[0], self.sv_v_des))
             return
@@ -120,7 +123,7 @@ class Scenario:
             v_des = v_des.reshape(0)
         _validate(ego, svs, v_des)
         for name, array in zip(_ARRAY_FIELDS, (ego, svs, v_des)):
-            object.__setattr__(self, name, jnp.asarray(array, dtype=float))
+            object.__setattr__(self, name, _read_only(array))
         behaviour = Behaviour.idm_only(svs.shape[0], v_des) if self.behaviour is None else self.behaviour
         object.__setattr__(self, "behaviour", _validated_behaviour(behaviour, svs.shape[0]))
 
@@ -230,8 +233,14 @@ def _validated_behaviour(behaviour, n: int) -> Behaviour:
             if np.any(bad) or np.any(array < 0):
                 raise ValueError(f"behaviour.{name} must be {'>= 0 or inf' if name in _TIME_FIELDS else 'finite and >= 0'}, "
                                  f"got {array.tolist()}")
-        fields[name] = jnp.asarray(array)
+        fields[name] = _read_only(array)
     return Behaviour(**fields)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array = np.array(array)
+    array.setflags(write=False)
+    return array
 
 
 def _validate(ego: np.ndarray, svs: np.ndarray, v_des: np.ndarray) -> None:
@@ -253,10 +262,12 @@ def _validate(ego: np.ndarray, svs: np.ndarray, v_des: np.ndarray) -> None:
         raise ValueError(f"sv_v_des must be >= 0 m/s, got {v_des.tolist()}")
     if np.any(svs[:, 2] < 0):
         raise ValueError(f"svs: vx must be >= 0 m/s (traffic drives in +x), got {svs[:, 2].tolist()}")
-    ev_hits = np.flatnonzero(np.asarray(footprints_overlap(ego, svs)))
+    with float64():
+        ev_hits = np.flatnonzero(np.asarray(footprints_overlap(ego, svs)))
+        sv_pairs = np.asarray(sv_overlap_matrix(svs))
     if ev_hits.size:
         raise ValueError(f"svs: SV(s) {ev_hits.tolist()} overlap the ego vehicle (ego) at t = 0")
-    pairs = np.argwhere(np.triu(np.asarray(sv_overlap_matrix(svs))))
+    pairs = np.argwhere(np.triu(sv_pairs))
     if pairs.size:
         raise ValueError(f"svs: SVs {[tuple(p) for p in pairs.tolist()]} overlap each other at t = 0")
 
@@ -310,4 +321,4 @@ def stack_scenarios(scenarios: Sequence[Scenario]) -> Scenario:
         if (scn.duration, scn.dt) != (first.duration, first.dt):
             raise ValueError(f"scenario {i} has duration/dt {(scn.duration, scn.dt)}, scenario 0 "
                              f"has {(first.duration, first.dt)}: they must agree to be stacked")
-    return jax.tree.map(lambda *leaves: jnp.stack(leaves), *scenarios)
+    return jax.tree.map(lambda *leaves: np.stack([np.asarray(leaf) for leaf in leaves]), *scenarios)

@@ -32,7 +32,7 @@ def summarise(metrics: dict) -> dict:
     contact the EV is at fault for (the SV was ahead when it began); each a dict of k, n,
     rate and its 95 % Wilson interval (ci). no_safe: mean % of steps with no admissible
     candidate, and no_safe_episodes the share of episodes with such a step; failed: mean %
-    of failed candidate solves. For each of DISTRIBUTIONS: median, p5, p95.
+    of failed candidate solves (these three NaN for a policy without candidates). For each of DISTRIBUTIONS: median, p5, p95.
     """
     n = int(np.size(metrics["contacts"]))
 
@@ -43,13 +43,18 @@ def summarise(metrics: dict) -> dict:
     summary = dict(n=n, collision=rate(np.asarray(metrics["contacts"]) > 0),
                    ev_at_fault=rate(np.asarray(metrics["ev_at_fault"]) > 0),
                    no_safe=float(np.mean(metrics["no_safe"])),
-                   no_safe_episodes=rate(np.asarray(metrics["no_safe"]) > 0),
+                   no_safe_episodes=(rate(np.asarray(metrics["no_safe"]) > 0) if np.all(np.isfinite(metrics["no_safe"]))
+                                     else dict(k=0, n=n, rate=math.nan, ci=(math.nan, math.nan))),
                    failed=float(np.mean(metrics["failed"])))
     for name in DISTRIBUTIONS:
         values = np.asarray(metrics[name], float)
         p5, median, p95 = np.percentile(values, [5, 50, 95])
         summary[name] = dict(median=float(median), p5=float(p5), p95=float(p95))
     return summary
+
+
+def _number(value: float, fmt: str) -> str:
+    return "-" if math.isnan(value) else format(value, fmt)
 
 
 def _rate(r) -> str:
@@ -65,6 +70,6 @@ def table(summaries: dict) -> str:
     for (planner, setting), s in summaries.items():
         dists = " | ".join(f"{s[d]['median']:.3g} ({s[d]['p5']:.3g}, {s[d]['p95']:.3g})" for d in DISTRIBUTIONS)
         lines.append(f"| {planner.upper()} | {setting} | {s['n']} | {_rate(s['collision'])} | "
-                     f"{_rate(s['ev_at_fault'])} | {s['no_safe']:.2f} | "
-                     f"{100 * s['no_safe_episodes']['rate']:.1f} | {dists} |")
+                     f"{_rate(s['ev_at_fault'])} | {_number(s['no_safe'], '.2f')} | "
+                     f"{_number(100 * s['no_safe_episodes']['rate'], '.1f')} | {dists} |")
     return "\n".join(lines)

@@ -1,4 +1,9 @@
-"""Test-session set-up: one persistent XLA compilation cache for the whole session.
+"""Test-session set-up: float64 for the test process, and one persistent XLA compilation cache.
+
+The tests call jaxpto's traceable internals (`sqp.solve`, the QP methods, `sim.simulate`),
+which need JAX's 64-bit mode, so this process enables it, as a user of those internals does
+(`jaxpto.precision`); tests/test_precision.py checks, in fresh processes, that importing
+jaxpto changes no global setting and that the entry points work without it.
 
 Many tests, the notebooks and the command-line tests (subprocesses) compile the same
 programs (a closed-loop episode of the paper's scenario, a planner step, ...). JAX's
@@ -21,6 +26,7 @@ if _OWN_CACHE:
 import jax  # noqa: E402  (after the environment is set)
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
+jax.config.update("jax_enable_x64", True)
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -1,6 +1,6 @@
 """The warm-started active-set QP method against the KKT conditions, IPOPT and the interior
-point: on sequences of similar QPs (as the SQP produces them), on soft bounds, and through
-its interior-point fallback."""
+point: on sequences of similar QPs (as the SQP produces them) and on soft bounds. (Its
+fallback, the policy of `qp_step`: tests/test_sqp.py.)"""
 
 import jax
 import jax.numpy as jnp
@@ -8,11 +8,13 @@ import numpy as np
 import pytest
 
 import jaxpto
-from jaxpto import active_set
+from jaxpto import active_set, interior_point
 from ocp_problems import problems
-from test_qp import ipopt_qp, kkt_residuals, random_qp
+from random_qps import ipopt_qp, kkt_residuals, random_qp
 
-solve = jax.jit(active_set.solve, static_argnames=("max_iter", "tol", "fallback_max_iter"))
+solve = jax.jit(active_set.solve, static_argnames=("max_iter", "tol"))
+# the interior point's solution, with the multipliers of the active sides: a warm start
+exact = jax.jit(lambda qp: interior_point.solve(qp, 80, 1e-11, active_set_multipliers=True))
 
 
 def perturbed(qp, seed, scale=0.05):
@@ -23,15 +25,15 @@ def perturbed(qp, seed, scale=0.05):
 
 
 def multipliers(sol):
-    return sol.lam_upper - sol.lam_lower
+    return np.concatenate([np.ravel(sol.multipliers.x), np.ravel(sol.multipliers.u)])
 
 
 @pytest.mark.parametrize("seed", range(4))
 def test_warm_started_from_a_similar_qp_meets_kkt_and_ipopt(seed):
     first = random_qp(seed)
-    start = solve(first, None, max_iter=20, tol=1e-10, fallback_max_iter=60)
+    start = exact(first)
     qp = perturbed(first, seed)
-    sol = solve(qp, multipliers(start), max_iter=20, tol=1e-10, fallback_max_iter=60)
+    sol = solve(qp, start.multipliers, max_iter=20, tol=1e-10)
     assert bool(sol.converged) and int(sol.iterations) <= 6     # no fallback: a few set changes
     stationarity, violation, complementarity, lam_min = kkt_residuals(qp, sol)
     assert stationarity < 1e-7 and violation < 1e-9 and complementarity < 1e-8 and lam_min >= 0
@@ -45,9 +47,9 @@ def test_warm_started_from_a_similar_qp_meets_kkt_and_ipopt(seed):
 def test_soft_bounds_warm_started_match_explicit_slack_formulation(seed):
     # x_1 cannot reach its bounds from this x_init: the first states violate them
     first = random_qp(seed, soft=True, tight=1.0)._replace(x_init=jnp.array([0.0, 1.5, 0.0, 0.0, 0.0]))
-    start = solve(first, None, max_iter=20, tol=1e-10, fallback_max_iter=80)
+    start = exact(first)
     qp = perturbed(first, seed)
-    sol = solve(qp, multipliers(start), max_iter=20, tol=1e-10, fallback_max_iter=80)
+    sol = solve(qp, start.multipliers, max_iter=20, tol=1e-10)
     assert bool(sol.converged) and int(sol.iterations) <= 8
     # a violated side's multiplier is the penalty
     assert np.sum(np.abs(multipliers(sol)) == 50.0) >= 1 and float(sol.violation) > 0.1
@@ -58,40 +60,18 @@ def test_soft_bounds_warm_started_match_explicit_slack_formulation(seed):
 
 def test_warm_start_at_the_solution_takes_one_iteration():
     qp = random_qp(1)
-    exact = solve(qp, None, max_iter=1, tol=1e-11, fallback_max_iter=60)  # the interior point's
-    again = solve(qp, multipliers(exact), max_iter=20, tol=1e-10, fallback_max_iter=60)
-    assert int(again.iterations) == 1
-    np.testing.assert_allclose(again.u, exact.u, atol=1e-6)
+    start = exact(qp)
+    again = solve(qp, start.multipliers, max_iter=20, tol=1e-10)
+    assert int(again.iterations) == 1 and bool(again.converged)
+    np.testing.assert_allclose(again.u, start.u, atol=1e-6)
 
 
-def test_unconverged_active_set_falls_back_to_the_interior_point():
-    qp = random_qp(2)
-    sol = solve(qp, None, max_iter=2, tol=1e-10, fallback_max_iter=60)   # cold, capped at 2
-    assert int(sol.iterations) > 2 and bool(sol.converged)
-    stationarity, violation, complementarity, lam_min = kkt_residuals(qp, sol)
-    assert stationarity < 1e-7 and violation < 1e-9 and lam_min >= 0
-    x_ref, u_ref = ipopt_qp(qp)
-    np.testing.assert_allclose(sol.u, u_ref, atol=1e-6)
-    # the fallback's multipliers vanish off the bounds (they name the next warm start's sets)
-    z = np.concatenate([np.ravel(sol.x), np.ravel(sol.u)])
-    lo = np.concatenate([np.ravel(qp.x_lower.at[0].set(-np.inf)), np.ravel(qp.u_lower)])
-    assert np.all(np.asarray(sol.lam_lower)[z - lo > 1e-3] == 0.0)
-
-
-def test_batched_lanes_with_and_without_fallback_equal_their_own_solves():
-    # lane 0 warm-started at its solution (no fallback), lane 1 cold and capped (falls back):
-    # the fallback then runs for the batch, and each lane still gets its own solution
-    warm_qp, cold_qp = random_qp(1), random_qp(2)
-    exact = solve(warm_qp, None, max_iter=1, tol=1e-11, fallback_max_iter=60)
-    qps = jax.tree.map(lambda a, b: jnp.stack([a, b]), warm_qp, cold_qp)
-    y = jnp.stack([multipliers(exact), jnp.zeros_like(multipliers(exact))])
-    batched = jax.jit(jax.vmap(lambda qp, y: active_set.solve(qp, y, 2, 1e-10, 60)))(qps, y)
-    for lane, (qp, y_lane) in enumerate([(warm_qp, y[0]), (cold_qp, None)]):
-        own = solve(qp, y_lane, max_iter=2, tol=1e-10, fallback_max_iter=60)
-        assert bool(batched.converged[lane]) and int(batched.iterations[lane]) == int(own.iterations)
-        np.testing.assert_allclose(batched.u[lane], own.u, atol=1e-9)
-        np.testing.assert_allclose(batched.x[lane], own.x, atol=1e-9)
-    assert int(batched.iterations[0]) == 1 and int(batched.iterations[1]) > 2
+def test_a_capped_cold_start_reports_not_converged():
+    """From nothing, two iterations do not find the active set of a QP with many active
+    bounds: the method says so (and stays finite); its caller decides what follows."""
+    sol = solve(random_qp(2), None, max_iter=2, tol=1e-10)
+    assert not bool(sol.converged) and int(sol.iterations) == 2
+    assert np.all(np.isfinite(sol.x)) and np.isfinite(float(sol.residual))
 
 
 @pytest.mark.parametrize("name", ["cut_in_right"])

@@ -1,7 +1,6 @@
 """The closed loop (SPEC §7-§8): the paper's behaviour, bounds, determinism, vmap."""
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -83,7 +82,7 @@ def test_episodes_are_deterministic_and_timed():
     a = sim.run_episode(short_scenario(), planner)
     b = sim.run_episode(short_scenario(), planner, time_steps=False)
     np.testing.assert_array_equal(a.ego, b.ego)
-    np.testing.assert_array_equal(a.steps.plan_x, b.steps.plan_x)
+    np.testing.assert_array_equal(a.info.x, b.info.x)
     assert b.compile_s == 0.0                      # the second run reuses the compiled episode
     assert a.solve_times.shape == (20,) and np.all(a.solve_times > 0)
     assert sim.episode_metrics(a)["T_solve_ms"] > 0
@@ -93,19 +92,19 @@ def test_vmap_over_scenarios_equals_separate_runs():
     planner = jaxpto.Planner(SHORT_CFG, "pto3")
     scenarios = [short_scenario(0.0), short_scenario(6.0)]
     batch = sim.stack_scenarios(scenarios)
-    memory = planner.init(np.asarray(scenarios[0].ego))
-    run = jax.jit(jax.vmap(lambda s: sim.simulate(s, jnp.asarray(planner.targets), memory,
-                                                  planner.cfg, planner.options)))
-    steps, ego_final, _ = run(batch)
+    run = jax.jit(jax.vmap(lambda s: sim.simulate(s, planner.policy())))
+    rollout = run(batch)
     for i, scenario in enumerate(scenarios):
         log = sim.run_episode(scenario, planner, time_steps=False)
-        np.testing.assert_allclose(steps.ego[i], log.steps.ego, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(ego_final[i], log.ego[-1], rtol=1e-9, atol=1e-9)
+        assert rollout.ego[i].shape == log.ego.shape == (21, 5)      # x_0..x_K
+        np.testing.assert_allclose(rollout.ego[i], log.ego, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(rollout.svs[i], log.svs, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(rollout.info.x[i], log.info.x, rtol=1e-8, atol=1e-8)
 
 
 def test_run_episode_rejects_bad_arguments():
     planner = jaxpto.Planner(SHORT_CFG, "pto1")
     with pytest.raises(ValueError, match="scenario"):
         sim.run_episode("paper", planner)
-    with pytest.raises(ValueError, match="planner"):
+    with pytest.raises(ValueError, match="jaxpto.Planner or a policy"):
         sim.run_episode(short_scenario(), "pto1")

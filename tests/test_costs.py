@@ -20,8 +20,8 @@ def test_barrier_on_the_ellipse_is_zero():
     sv = jnp.array([10.0, -6.0, 0.0, 0.0])
     for angle in np.linspace(0, 2 * np.pi, 7):
         pos = jnp.array([10.0 + 3.0 * np.cos(angle), -6.0 + 2.0 * np.sin(angle)])
-        assert abs(float(barrier(pos, sv, CFG))) < 1e-12
-    assert float(barrier(jnp.array([10.0, -6.0]), sv, CFG)) == -1.0
+        assert abs(float(barrier(pos, sv, CFG.ellipse))) < 1e-12
+    assert float(barrier(jnp.array([10.0, -6.0]), sv, CFG.ellipse)) == -1.0
 
 
 def test_safety_measure_shape():
@@ -94,7 +94,7 @@ def _safety_with_linearised_barrier(xs, xs_bar, params, cfg):
     by automatic differentiation of `barrier`). Its exact Hessian in xs is the generalised
     Gauss-Newton one, max(psi'', 0) grad h grad h' (a pair with psi'' < 0 adds nothing)."""
     def linearised(x, x_bar, sv):
-        h_bar, g = jax.value_and_grad(lambda p: barrier(p, sv, cfg))(x_bar)
+        h_bar, g = jax.value_and_grad(lambda p: barrier(p, sv, cfg.ellipse))(x_bar)
         return h_bar + g @ (x - x_bar), h_bar
     h, h_bar = jax.vmap(jax.vmap(linearised, in_axes=(None, None, 0)))(xs[:-1], xs_bar[:-1], params.svs[:-1])
     convex = jax.vmap(jax.vmap(jax.grad(jax.grad(lambda t: safety_measure(t, cfg)))))(h_bar) >= 0.0

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import jaxpto
-from jaxpto.candidates import nearest_lane, resolve
+from jaxpto.candidates import resolve
+from jaxpto.road import lane_index, nearest_lane_centre
 from jaxpto.decision import decide, normalise, sub_costs
 from jaxpto.model import predict_svs
 
@@ -18,7 +19,10 @@ def test_candidate_sets():
     np.testing.assert_array_equal(resolve("pto6", CFG),
                                   [[-10, 15], [-6, 15], [-6, 12], [-6, 9], [-6, 6], [-2, 15]])
     np.testing.assert_array_equal(resolve([(-2, 10.0)], CFG), [[-2, 10]])
-    assert nearest_lane(-7.9, CFG) == -6 and nearest_lane(-8.1, CFG) == -10
+    assert float(nearest_lane_centre(-7.9, CFG.lanes)) == -6 and float(nearest_lane_centre(-8.1, CFG.lanes)) == -10
+    assert float(nearest_lane_centre(-8.0, CFG.lanes)) == -10          # a tie goes to the lower lane
+    np.testing.assert_array_equal(lane_index(np.array([-12.0, -6.1, -3.9, 5.0]), (-2.0, -10.0, -6.0)),
+                                  [0, 1, 2, 2])                        # lanes sorted right to left
 
 
 @pytest.mark.parametrize("bad, match", [("pto4", "unknown candidates"), ([], "shape"),
@@ -98,3 +102,21 @@ def test_no_admissible_candidate_takes_the_largest_minimum_barrier():
                predict_svs(sv, 10, 0.1), jnp.ones(1, bool), CFG)
     assert bool(d.no_safe_candidate) and not bool(jnp.any(d.admissible))
     assert int(d.choice) == 2                                        # farthest from the SV
+
+
+def test_a_failed_candidate_is_never_chosen():
+    """Candidate 0 would win the evaluation (v_g in the previous lane, score 0) but its solve
+    failed: it is inadmissible, and the decision takes the other; if every usable candidate
+    is inadmissible, the fallback skips the failed one too."""
+    xs = np.stack([straight(-6.0, 15.0)[0], straight(-6.0, 14.0)[0], straight(-10.0, 14.0)[0]])
+    args = (jnp.asarray(xs), jnp.zeros((3, 10, 2)), jnp.array([-6.0, -6.0, -10.0]), -6.0,
+            predict_svs(jnp.zeros((0, 4)), 10, 0.1), jnp.zeros(0, bool), CFG)
+    assert int(decide(*args).choice) == 0
+    d = decide(*args, usable=jnp.array([False, True, True]))
+    np.testing.assert_array_equal(d.admissible, [False, True, True])
+    assert int(d.choice) == 1 and np.isinf(d.score[0])
+    # no admissible candidate (an SV on all three): the largest minimum h among the usable ones
+    sv = predict_svs(jnp.array([[1.5, -6.0, 15.0, 0.0]]), 10, 0.1)
+    d = decide(*args[:4], sv, jnp.ones(1, bool), CFG, usable=jnp.array([True, True, False]))
+    assert bool(d.no_safe_candidate) and int(d.choice) in (0, 1)
+    assert float(d.min_h[2]) > float(d.min_h[int(d.choice)])      # the failed one was farther

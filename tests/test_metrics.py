@@ -1,44 +1,29 @@
-"""Episode metrics (sim/metrics.py) on hand-made logs with known answers."""
+"""Episode metrics (sim/metrics.py) on hand-made trajectories with known answers."""
 
 import math
 from typing import NamedTuple, Optional
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import jaxpto
 import sim
-from sim.metrics import collision_steps, episode_metrics, switch_backs
+from sim.closed_loop import EpisodeLog
+from sim.metrics import collision_steps, episode_metrics, switch_backs, trajectory_metrics
 
 DT = 0.1
 
 
-class Log(NamedTuple):
-    """The fields of the closed loop's EpisodeLog that the metrics read."""
+class Case(NamedTuple):
+    """A hand-made episode: the arrays the metrics take and the policy's config."""
 
     ego: np.ndarray            # (K+1, 5)
     inputs: np.ndarray         # (K, 2)
     svs: np.ndarray            # (K+1, n, 4)
-    admissible: np.ndarray     # (K, B)
+    admissible: Optional[np.ndarray]   # (K, B), None: a policy without candidates
     y_goal: np.ndarray         # (K,)
-    v_goal: float = 15.0
-    dt: float = DT
-    n_perceived: int = 3
-    ell_a: float = 3.0
-    ell_b: float = 2.0
-    solve_times: Optional[np.ndarray] = None
-
-
-class LogWithoutTimes(NamedTuple):
-    ego: np.ndarray
-    inputs: np.ndarray
-    svs: np.ndarray
-    admissible: np.ndarray
-    y_goal: np.ndarray
-    v_goal: float
-    dt: float
-    n_perceived: int
-    ell_a: float
-    ell_b: float
+    cfg: jaxpto.PlannerConfig = jaxpto.PlannerConfig()
 
 
 def make_log(K=10, speed=15.0, svs=None, **fields):
@@ -55,7 +40,25 @@ def make_log(K=10, speed=15.0, svs=None, **fields):
     base = dict(ego=ego, inputs=np.zeros((K, 2)), svs=svs, admissible=np.ones((K, 3), bool),
                 y_goal=np.full(K, -6.0))
     base.update(fields)
-    return Log(**base)
+    return Case(**base)
+
+
+def metrics(case: Case) -> dict:
+    """trajectory_metrics of the case as Python floats."""
+    admissible = None if case.admissible is None else jnp.asarray(case.admissible)
+    out = trajectory_metrics(jnp.asarray(case.ego), jnp.asarray(case.inputs), jnp.asarray(case.svs), case.cfg,
+                             jnp.asarray(case.y_goal), admissible)
+    return {k: float(v) for k, v in out.items()}
+
+
+def as_episode_log(case: Case, solve_times=None) -> EpisodeLog:
+    """The case as the EpisodeLog of a baseline driver (no candidates)."""
+    K = case.inputs.shape[0]
+    info = sim.DriverInfo(y_goal=case.y_goal, v_ref=np.full(K, case.cfg.v_goal), gap=np.full(K, np.inf),
+                          lane_change=np.zeros(K, bool))
+    return EpisodeLog(ego=case.ego, svs=case.svs, inputs=case.inputs, info=info,
+                      policy=sim.driver("idm-lane", case.cfg), solve_times=solve_times,
+                      episode_wall_s=0.0, compile_s=0.0)
 
 
 KEYS = {"e_mean", "e_max", "S_min", "d_min", "collisions", "P_safe", "A_mean", "T_solve_ms",
@@ -65,17 +68,27 @@ COUNTS = {"collisions", "contacts", "ev_at_fault"}
 
 # --------------------------------------------------------------------------- speed, inputs
 def test_constant_speed_log():
-    m = episode_metrics(make_log(K=30, speed=12.0))
-    assert set(m) == KEYS
+    m = metrics(make_log(K=30, speed=12.0))
+    assert set(m) == KEYS - {"T_solve_ms"}
     assert m["e_mean"] == pytest.approx(3.0) and m["e_max"] == pytest.approx(3.0)
     assert m["A_mean"] == 0.0
     assert m["L_long"] == pytest.approx(12.0 * 3.0)          # 30 steps of 0.1 s at 12 m/s
     assert m["P_safe"] == 100.0 and m["P_LC"] == 100.0 and m["collisions"] == 0
     assert m["S_min"] == math.inf and m["d_min"] == math.inf   # no SVs
-    assert math.isnan(m["T_solve_ms"])
     assert m["contacts"] == m["ev_at_fault"] == 0 and m["no_safe"] == 0.0
+
+
+def test_episode_metrics_of_a_log_without_candidates():
+    """episode_metrics of an EpisodeLog: the same metrics as plain Python numbers, the mean
+    step time, and P_safe / no_safe NaN for a policy without candidates."""
+    case = make_log(K=4, speed=12.0, admissible=None)
+    m = episode_metrics(as_episode_log(case, solve_times=np.array([0.01, 0.03, 0.02, 0.02])))
+    assert set(m) == KEYS
     assert all(type(v) is (int if k in COUNTS else float) for k, v in m.items())
-    assert type(m["collisions"]) is int
+    assert m["T_solve_ms"] == pytest.approx(20.0)
+    assert math.isnan(m["P_safe"]) and math.isnan(m["no_safe"]) and m["P_LC"] == 100.0
+    assert m["e_mean"] == pytest.approx(metrics(case)["e_mean"])
+    assert math.isnan(episode_metrics(as_episode_log(case))["T_solve_ms"])      # not measured
 
 
 def test_speed_error_and_inputs():
@@ -86,22 +99,16 @@ def test_speed_error_and_inputs():
     inputs = np.zeros((K, 2))
     inputs[:, 0] = [1.0, -2.0] * 5                  # |a| = 1, 2, ...: mean 1.5
     inputs[:, 1] = 7.0                              # omega_dot does not enter A_mean
-    m = episode_metrics(log._replace(ego=ego, inputs=inputs))
+    m = metrics(log._replace(ego=ego, inputs=inputs))
     assert m["e_mean"] == pytest.approx(0.5) and m["e_max"] == pytest.approx(1.0)
     assert m["A_mean"] == pytest.approx(1.5)
 
 
-def test_solve_times_and_p_safe():
+def test_p_safe():
     K = 4
     admissible = np.ones((K, 3), bool)
     admissible[2, 1] = False                        # one step with a rejected candidate
-    m = episode_metrics(make_log(K=K, admissible=admissible,
-                                 solve_times=np.array([0.01, 0.03, 0.02, 0.02])))
-    assert m["P_safe"] == pytest.approx(75.0)
-    assert m["T_solve_ms"] == pytest.approx(20.0)
-    base = make_log(K=K)
-    without = LogWithoutTimes(*base[:10])           # no solve_times attribute at all
-    assert math.isnan(episode_metrics(without)["T_solve_ms"])
+    assert metrics(make_log(K=K, admissible=admissible))["P_safe"] == pytest.approx(75.0)
 
 
 # --------------------------------------------------------------------------- safety
@@ -115,7 +122,7 @@ def test_collision_counts_steps_after_the_first_state():
     svs[3, 0, 0] = 5.0
     log = log._replace(svs=svs)
     np.testing.assert_array_equal(collision_steps(log), [False, False, True, False, False])
-    m = episode_metrics(log)
+    m = metrics(log)
     assert m["collisions"] == 1
     assert m["d_min"] == pytest.approx(5.0)         # 4.0 at x_0 does not count
     assert m["S_min"] == pytest.approx((5.0 / 3.0) ** 2 - 1.0)
@@ -129,7 +136,7 @@ def test_contacts_and_fault():
     svs = np.tile([[-20.0, -6.0, 0.0, 0.0], [20.0, -6.0, 0.0, 0.0]], (K + 1, 1, 1))
     svs[2:4, 0, 0] = -5.0
     svs[[2, 5], 1, 0] = 5.5
-    m = episode_metrics(log._replace(svs=svs))
+    m = metrics(log._replace(svs=svs))
     assert m["collisions"] == 3                     # steps 2, 3, 5
     assert m["contacts"] == 3 and m["ev_at_fault"] == 2
 
@@ -138,7 +145,7 @@ def test_no_safe_candidate_rate():
     admissible = np.ones((4, 3), bool)
     admissible[1] = False                           # no candidate admissible at step 1
     admissible[2, 0] = False
-    m = episode_metrics(make_log(K=4, admissible=admissible))
+    m = metrics(make_log(K=4, admissible=admissible))
     assert m["no_safe"] == pytest.approx(25.0) and m["P_safe"] == pytest.approx(50.0)
 
 
@@ -149,8 +156,8 @@ def test_collision_of_a_rotated_ev():
     ego = log.ego.copy()
     ego[:, 2] = 0.2
     log = log._replace(ego=ego, svs=np.tile([5.7, -6.0, 0.0, 0.0], (K + 1, 1, 1)))
-    assert episode_metrics(log)["collisions"] == 2
-    assert episode_metrics(log._replace(ego=log.ego * [1, 1, 0, 1, 1]))["collisions"] == 0
+    assert metrics(log)["collisions"] == 2
+    assert metrics(log._replace(ego=log.ego * [1, 1, 0, 1, 1]))["collisions"] == 0
 
 
 @pytest.mark.parametrize("offset, ell, h", [
@@ -163,12 +170,12 @@ def test_collision_of_a_rotated_ev():
 def test_s_min_of_one_sv(offset, ell, h):
     # EV at 10 m/s from (0, -6); the SV moves with it at a fixed offset
     K = 5
-    log = make_log(K=K, speed=10.0, ell_a=ell[0], ell_b=ell[1])
+    log = make_log(K=K, speed=10.0, cfg=jaxpto.PlannerConfig(ell_a=ell[0], ell_b=ell[1]))
     svs = np.zeros((K + 1, 1, 4))
     svs[:, 0, 0] = log.ego[:, 0] + offset[0]
     svs[:, 0, 1] = -6.0 + offset[1]
     svs[:, 0, 2] = 10.0
-    m = episode_metrics(log._replace(svs=svs))
+    m = metrics(log._replace(svs=svs))
     assert m["S_min"] == pytest.approx(h)
     assert m["d_min"] == pytest.approx(math.hypot(*offset))
 
@@ -179,16 +186,16 @@ def test_s_min_uses_only_the_perceived_svs():
     offsets = [(0.0, 3.0), (0.0, -3.0), (1.0, -3.0), (4.0, 0.0)]
     svs = np.array([[x, -6.0 + y, 0.0, 0.0] for x, y in offsets])
     log = make_log(K=3, speed=0.0, svs=svs)
-    assert episode_metrics(log)["S_min"] == pytest.approx(1.25)
-    assert episode_metrics(log._replace(n_perceived=4))["S_min"] == pytest.approx(7.0 / 9.0)
-    assert episode_metrics(log)["d_min"] == pytest.approx(3.0)
+    assert metrics(log)["S_min"] == pytest.approx(1.25)
+    assert metrics(log._replace(cfg=jaxpto.PlannerConfig(n_perceived=4)))["S_min"] == pytest.approx(7.0 / 9.0)
+    assert metrics(log)["d_min"] == pytest.approx(3.0)
 
 
 def test_s_min_over_time():
     # the SV closes in from 10 m to 4 m ahead over x_1..x_4, then falls back
     dx = [3.0, 10.0, 8.0, 6.0, 4.0, 7.0]           # x_0's 3.0 does not count
     svs = np.array([[[d, -6.0, 0.0, 0.0]] for d in dx])
-    m = episode_metrics(make_log(K=5, speed=0.0, svs=svs))
+    m = metrics(make_log(K=5, speed=0.0, svs=svs))
     assert m["S_min"] == pytest.approx((4.0 / 3.0) ** 2 - 1.0)
     assert m["d_min"] == pytest.approx(4.0)
 
@@ -212,7 +219,7 @@ def lanes(*blocks):
 def test_switch_backs(y_goal, n_back):
     assert int(np.sum(switch_backs(y_goal, DT))) == n_back
     K = len(y_goal)
-    m = episode_metrics(make_log(K=K, y_goal=y_goal))
+    m = metrics(make_log(K=K, y_goal=y_goal))
     assert m["P_LC"] == pytest.approx(100.0 * (K - n_back) / K)
 
 
@@ -248,7 +255,7 @@ def test_paper_scenario_sized_log():
     scn = sim.paper_scenario()
     K = 20
     svs = np.broadcast_to(np.asarray(scn.svs), (K + 1, 9, 4))
-    m = episode_metrics(make_log(K=K, svs=svs))
+    m = metrics(make_log(K=K, svs=svs))
     assert m["collisions"] == 0
     assert m["d_min"] == pytest.approx(math.hypot(0.5, 4.0))
     assert m["S_min"] == pytest.approx((0.5 / 3.0) ** 2 + (4.0 / 2.0) ** 2 - 1.0)

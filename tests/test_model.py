@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
-import jaxpto  # noqa: F401  (float64)
 from jaxpto.model import predict_svs, rk4_step, rollout
 from reference_ipopt import default_params, rk4_step as reference_rk4
 

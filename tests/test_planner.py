@@ -10,6 +10,7 @@ import jaxpto
 from jaxpto import ocp as ocp_module
 from jaxpto import planner as planner_module
 from jaxpto.model import rk4_step
+from jaxpto.qp import StageVectors
 from jaxpto.sqp import shift_multipliers
 from reference_ipopt import rk4_step as reference_rk4
 
@@ -54,18 +55,18 @@ def test_memory_is_the_shifted_plan(pto3, first_step):
     for b in range(pto3.n_candidates):
         np.testing.assert_allclose(memory.x[b, -1], reference_rk4(cfg, plan.x[b, -1], plan.u[b, -1]),
                                    rtol=1e-12, atol=1e-12)
-    assert np.all(np.isfinite(memory.multipliers))
+    assert all(np.all(np.isfinite(y)) for y in memory.multipliers)
 
 
 def test_shift_multipliers_moves_every_stage_one_step():
     N = 4
-    y_x, y_u = np.arange((N + 1) * 5).reshape(N + 1, 5), 100 + np.arange(N * 2).reshape(N, 2)
-    shifted = np.asarray(shift_multipliers(jnp.asarray(np.concatenate([y_x.ravel(), y_u.ravel()]), float), N))
-    expected_x = np.concatenate([y_x[1:], y_x[-1:]])             # stage k gets stage k + 1's
-    expected_u = np.concatenate([y_u[1:], y_u[-1:]])
-    np.testing.assert_array_equal(shifted, np.concatenate([expected_x.ravel(), expected_u.ravel()]))
-    np.testing.assert_array_equal(shift_multipliers(jnp.stack([jnp.asarray(shifted)] * 2), N)[1],
-                                  shift_multipliers(jnp.asarray(shifted), N))   # leading batch axes
+    y_x, y_u = np.arange((N + 1) * 5.0).reshape(N + 1, 5), 100 + np.arange(N * 2.0).reshape(N, 2)
+    shifted = shift_multipliers(StageVectors(jnp.asarray(y_x), jnp.asarray(y_u)))
+    np.testing.assert_array_equal(shifted.x, np.concatenate([y_x[1:], y_x[-1:]]))   # stage k gets k + 1's
+    np.testing.assert_array_equal(shifted.u, np.concatenate([y_u[1:], y_u[-1:]]))
+    batch = shift_multipliers(jax.tree.map(lambda a: jnp.stack([a, a]), StageVectors(jnp.asarray(y_x), jnp.asarray(y_u))))
+    np.testing.assert_array_equal(batch.x[1], shifted.x)                            # leading batch axes
+    np.testing.assert_array_equal(batch.u[1], shifted.u)
 
 
 def test_a_failed_candidate_reports_failed_with_a_finite_plan_and_restarts_cold(pto3):
@@ -83,7 +84,7 @@ def test_a_failed_candidate_reports_failed_with_a_finite_plan_and_restarts_cold(
     fresh = planner_module.cold_memory(plan.x[plan.choice, 1], jnp.asarray(pto3.targets), 0.0, pto3.cfg)
     np.testing.assert_allclose(memory.x, fresh.x, rtol=1e-12, atol=1e-12)     # round-off: jit vs eager
     np.testing.assert_allclose(memory.u, fresh.u, rtol=1e-12, atol=1e-12)
-    assert not np.any(memory.multipliers)
+    assert not np.any(memory.multipliers.x) and not np.any(memory.multipliers.u)
 
 
 def test_step_fn_in_scan_equals_python_loop_without_recompiling(pto3):
@@ -156,6 +157,9 @@ def test_hostile_but_valid_input_gives_a_finite_plan(pto3, case):
     (lambda p, m: p.step(m._replace(u=m.u.at[0, 3, 0].set(np.nan)), X0, SVS), "memory.u contains NaN"),
     (lambda p, m: p.step(m._replace(y_prev=jnp.asarray(np.inf)), X0, SVS), "memory.y_prev contains NaN or inf"),
     (lambda p, m: p.step((1, 2), X0, SVS), "memory must be the PlannerMemory"),
+    (lambda p, m: p.step(m._replace(multipliers=m.multipliers.x), X0, SVS), "memory.multipliers must be a StageVectors"),
+    (lambda p, m: p.step(m._replace(multipliers=m.multipliers._replace(u=m.multipliers.u[:1])), X0, SVS),
+     "memory.multipliers.u has shape"),
 ])
 def test_bad_input_raises_value_error_naming_it(pto3, call, match):
     with pytest.raises(ValueError, match=match):
@@ -200,7 +204,6 @@ def test_presets():
     assert paper.replace(safety_lambda=5e5) == default and hash(paper.replace(safety_lambda=5e5)) == hash(default)
     with pytest.raises(Exception):
         default.horizon = 3                                # frozen
-    assert jnp.asarray(1.0).dtype == jnp.float64
 
 
 def test_solve_ocp_with_an_sv_on_the_ev_is_finite():

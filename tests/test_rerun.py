@@ -6,7 +6,7 @@ import re
 import shutil
 import subprocess
 import sys
-import time
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -15,7 +15,7 @@ import pytest
 import jaxpto
 import sim
 from sim import rerun_log
-from sim.closed_loop import EpisodeLog, StepLog
+from sim.closed_loop import EpisodeLog
 from sim.rerun_log import log_episode, write_recording
 
 rr = pytest.importorskip("rerun")
@@ -84,11 +84,11 @@ def log():
     # stand-ins: measured step times (timing the steps would compile the step again), and
     # some unchosen candidates marked inadmissible (rare in a real episode: x_1 inside an
     # SV's ellipse), so that both kinds of paths are drawn
-    steps = log.steps
-    unchosen = np.arange(log.targets.shape[0]) != steps.choice[:, None]
-    admissible = steps.admissible & ~(unchosen & (np.arange(log.n_steps) % 3 == 0)[:, None])
+    plan = log.info
+    unchosen = np.arange(plan.x.shape[1]) != plan.choice[:, None]
+    admissible = plan.admissible & ~(unchosen & (np.arange(log.n_steps) % 3 == 0)[:, None])
     return dataclasses.replace(log, solve_times=np.linspace(0.01, 0.02, log.n_steps),
-                               steps=steps._replace(admissible=admissible))
+                               info=plan._replace(admissible=admissible))
 
 
 @pytest.fixture(scope="module")
@@ -146,7 +146,7 @@ def test_svs_coloured_by_perception(log, tables):
     labels = svs.column("LineStrips2D:labels").to_pylist()
     for k in range(log.n_steps):
         assert len(colors[k]) == n and len(labels[k]) == n
-        perceived = set(log.steps.perceived_index[k][log.steps.perceived_index[k] >= 0])
+        perceived = set(log.info.perceived_index[k][log.info.perceived_index[k] >= 0])
         c = rgba(colors[k])
         yellow = (c[:, 0] > 200) & (c[:, 1] > 150) & (c[:, 2] < 100)
         blue = (c[:, 2] > 200) & (c[:, 0] < 150)
@@ -158,7 +158,7 @@ def test_svs_coloured_by_perception(log, tables):
 
 def test_candidates_chosen_red_others_grey(log, tables):
     cand = tables["/pto3/scene/candidates"]
-    K, B, N1 = log.steps.plan_x.shape[:3]
+    K, B, N1 = log.info.x.shape[:3]
     strips = cand.column("LineStrips2D:strips").to_pylist()
     colors = cand.column("LineStrips2D:colors").to_pylist()
     assert len(strips) == K + 1 and strips[-1] == []                # no plan at the final state
@@ -166,21 +166,21 @@ def test_candidates_chosen_red_others_grey(log, tables):
         assert len(strips[k]) == B and all(len(s) == N1 for s in strips[k])
         c = rgba(colors[k])
         red = (c[:, 0] > 200) & (c[:, 1] < 100) & (c[:, 2] < 100)
-        assert list(np.nonzero(red)[0]) == [log.steps.choice[k]]
-        np.testing.assert_allclose(strips[k][log.steps.choice[k]],
-                                   log.steps.plan_x[k, log.steps.choice[k], :, :2], atol=1e-4)
+        assert list(np.nonzero(red)[0]) == [log.info.choice[k]]
+        np.testing.assert_allclose(strips[k][log.info.choice[k]],
+                                   log.info.x[k, log.info.choice[k], :, :2], atol=1e-4)
         others = ~red
         assert np.all(c[others, 0] == c[others, 1]) and np.all(c[others, 1] == c[others, 2])
         faint = c[:, 3] < 128
-        assert np.all(faint[others] == ~log.steps.admissible[k, others])
-    assert not log.steps.admissible.all()     # both kinds were drawn
+        assert np.all(faint[others] == ~log.info.admissible[k, others])
+    assert not log.info.admissible.all()     # both kinds were drawn
 
 
 def test_sv_predictions_are_constant_velocity(log, tables):
     pred = tables["/pto3/scene/sv_predictions"].column("LineStrips2D:strips").to_pylist()
     N = log.cfg.horizon
     k = 3
-    index = log.steps.perceived_index[k][log.steps.perceived_index[k] >= 0]
+    index = log.info.perceived_index[k][log.info.perceived_index[k] >= 0]
     assert len(pred[k]) == len(index) and pred[-1] == []
     for path, i in zip(pred[k], index):
         path = np.array(path)
@@ -199,25 +199,25 @@ def test_time_series_values(log, tables):
     np.testing.assert_allclose(t, np.arange(K + 1) * 0.1, atol=1e-9)
     np.testing.assert_allclose(e, np.abs(log.ego[:, 3] - 15.0))
     np.testing.assert_allclose(scalars("speed/v")[1], log.ego[:, 3])
-    np.testing.assert_allclose(scalars("speed/v_ref")[1], log.steps.v_ref)
+    np.testing.assert_allclose(scalars("speed/v_ref")[1], log.info.v_ref)
     np.testing.assert_allclose(scalars("acceleration")[1], log.inputs[:, 0])
     np.testing.assert_allclose(scalars("solve_time")[1], 1e3 * log.solve_times)
     lanes = {-10.0: 0, -6.0: 1, -2.0: 2}
-    np.testing.assert_array_equal(scalars("target_lane")[1], [lanes[y] for y in log.steps.y_goal])
+    np.testing.assert_array_equal(scalars("target_lane")[1], [lanes[y] for y in log.info.y_goal])
     # min h now: the barrier of x_k against the SVs perceived at step k (an ellipse 3 m x 2 m)
     t, h = scalars("min_h/now")
     k = 0
-    index = log.steps.perceived_index[k][log.steps.perceived_index[k] >= 0]
+    index = log.info.perceived_index[k][log.info.perceived_index[k] >= 0]
     d = log.svs[k, index, :2] - log.ego[k, :2]
     np.testing.assert_allclose(h[0], np.min((d[:, 0] / 3.0) ** 2 + (d[:, 1] / 2.0) ** 2 - 1.0))
     np.testing.assert_allclose(scalars("min_h/plan")[1],
-                               log.steps.min_h[np.arange(K), log.steps.choice])
+                               log.info.min_h[np.arange(K), log.info.choice])
     # each candidate's score, only at the steps where it is admissible
-    for b in range(log.targets.shape[0]):
+    for b in range(len(log.policy.targets)):
         t, s = scalars(f"score/c{b}")
-        admissible = log.steps.admissible[:, b]
+        admissible = log.info.admissible[:, b]
         np.testing.assert_allclose(t, np.nonzero(admissible)[0] * 0.1, atol=1e-9)
-        np.testing.assert_allclose(s, log.steps.score[admissible, b])
+        np.testing.assert_allclose(s, log.info.score[admissible, b])
 
 
 def test_several_planners_get_their_own_roots_and_a_blueprint(log, tmp_path):
@@ -270,28 +270,37 @@ def synthetic_log(K=200, B=6, N=50, n=9, M=3) -> EpisodeLog:
     svs[..., 1], svs[..., 2] = np.tile([-10.0, -6.0, -2.0], n)[:n], 9.0
     plan_x = np.repeat(ego[:K, None, None, :], B, 1).repeat(N + 1, 2)
     plan_x[..., 0] += 1.5 * np.arange(N + 1)
-    steps = StepLog(
-        ego=ego[:K], svs=svs[:K], u=np.zeros((K, 2)), choice=np.zeros(K, int),
-        y_goal=np.full(K, -6.0), v_ref=np.full(K, 15.0), plan_x=plan_x,
-        plan_u=np.zeros((K, B, N, 2)), status=np.zeros((K, B), int),
-        iterations=np.full((K, B), 3), cost=rng.random((K, B)),
-        admissible=rng.random((K, B)) > 0.2, score=rng.random((K, B)), min_h=rng.random((K, B)),
-        sub_costs=rng.random((K, B, 4)), no_safe_candidate=np.zeros(K, bool),
+    plan = jaxpto.Plan(
+        u0=np.zeros((K, 2)), choice=np.zeros(K, int), y_goal=np.full(K, -6.0), v_ref=np.full(K, 15.0),
+        x=plan_x, u=np.zeros((K, B, N, 2)), status=np.zeros((K, B), int),
+        iterations=np.full((K, B), 3), qp_iterations=np.full((K, B), 5), cost=rng.random((K, B)),
+        admissible=(rng.random((K, B)) > 0.2) | (np.arange(B) == 0), score=rng.random((K, B)),
+        sub_costs=rng.random((K, B, 4)), min_h=rng.random((K, B)), no_safe_candidate=np.zeros(K, bool),
+        perceived=np.zeros((K, M, 4)), perceived_mask=np.ones((K, M), bool),
         perceived_index=np.tile(np.arange(M), (K, 1)))
-    steps = steps._replace(admissible=steps.admissible | (np.arange(B) == 0))
-    targets = np.array([[-10, 15], [-2, 15], [-6, 15], [-6, 12], [-6, 9], [-6, 6]], float)
-    return EpisodeLog(ego=ego, svs=svs, inputs=steps.u, steps=steps, targets=targets,
-                      cfg=jaxpto.PlannerConfig(), planner="pto6", solve_times=np.full(K, 0.03),
-                      episode_wall_s=0.0, compile_s=0.0)
+    return EpisodeLog(ego=ego, svs=svs, inputs=plan.u0, info=plan,
+                      policy=jaxpto.Planner(jaxpto.PlannerConfig(), "pto6").policy(),
+                      solve_times=np.full(K, 0.03), episode_wall_s=0.0, compile_s=0.0)
 
 
-def test_full_size_episode_logs_fast(tmp_path):
+def test_full_size_episode_logs():
+    """A 20 s PTO6 episode logs into a valid recording (benchmarks: the time it takes)."""
     log = synthetic_log()
-    start = time.perf_counter()
-    write_recording({"pto6": log}, tmp_path / "full.rrd")
-    elapsed = time.perf_counter() - start
-    assert elapsed < 5.0, f"logging a 20 s PTO6 episode took {elapsed:.1f} s"
-    assert run_cli("rrd", "verify", str(tmp_path / "full.rrd")).returncode == 0
+    path = Path(tempfile.mkdtemp()) / "full.rrd"
+    write_recording({"pto6": log}, path)
+    assert run_cli("rrd", "verify", str(path)).returncode == 0
+
+
+def test_a_baseline_driver_logs_its_scene_and_plots_without_candidates(tmp_path):
+    log = sim.run_episode(sim.Scenario(**SCENARIO), sim.driver("idm-mobil", jaxpto.PlannerConfig(horizon=20)),
+                          time_steps=False)
+    path = tmp_path / "driver.rrd"
+    write_recording(log, path)
+    assert run_cli("rrd", "verify", str(path)).returncode == 0
+    paths = entity_paths(path)
+    assert {"/idm-mobil/scene/ev", "/idm-mobil/scene/svs", "/idm-mobil/plots/target_lane",
+            "/idm-mobil/plots/min_h/now"} <= paths
+    assert not any("candidates" in p or "score" in p or "min_h/plan" in p for p in paths)
 
 
 def test_cli_writes_a_recording(tmp_path):

@@ -40,7 +40,8 @@ def test_constructor_as_in_spec():
     scn = sim.Scenario(ego=np.array(EGO), svs=np.array(SVS), sv_v_des=np.array(V_DES),
                        duration=20.0)
     assert scn.n_steps == 200
-    assert isinstance(scn.svs, jax.Array) and scn.svs.shape == (2, 4)
+    assert isinstance(scn.svs, np.ndarray) and scn.svs.shape == (2, 4) and scn.svs.dtype == np.float64
+    assert not scn.svs.flags.writeable                # frozen, like the scenario
 
 
 def test_no_svs():

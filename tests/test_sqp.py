@@ -1,0 +1,150 @@
+"""The SQP's three parts, each on its own: the QP step and its fallback policy (`qp_step`),
+the merit line search (`line_search`), the termination rule (`sqp.termination_status`); and the
+SQP's merit slope against finite differences."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxpto
+from jaxpto import interior_point, line_search, sqp
+from jaxpto.costs import OCPParams
+from jaxpto.line_search import MeritTerms
+from jaxpto.model import predict_svs
+from jaxpto.qp_step import QP_NOT_SOLVED, QP_SOLVED, QP_SOLVED_BY_FALLBACK, qp_step
+from random_qps import ipopt_qp, kkt_residuals, random_qp
+
+step = jax.jit(qp_step, static_argnames=("opts",))
+CAPPED = jaxpto.SolverOptions(qp_active_set_iter=2, qp_max_iter=60, qp_tol=1e-10)
+# the interior point's solution, with the multipliers of the active sides: a warm start
+exact = jax.jit(lambda qp: interior_point.solve(qp, 80, 1e-11, active_set_multipliers=True))
+
+
+# --------------------------------------------------------------------------- QP step
+def test_an_unsolved_active_set_qp_goes_to_the_fallback():
+    """Cold and capped at two iterations, the active-set method does not solve the QP; the
+    interior point does, and the step says so. Its multipliers vanish off the bounds (they
+    name the next warm start's sets)."""
+    qp = random_qp(2)
+    result = step(qp, None, CAPPED)
+    sol = result.solution
+    assert int(result.status) == QP_SOLVED_BY_FALLBACK and bool(sol.converged) and int(sol.iterations) > 2
+    stationarity, violation, _, lam_min = kkt_residuals(qp, sol)
+    assert stationarity < 1e-7 and violation < 1e-9 and lam_min >= 0
+    x_ref, u_ref = ipopt_qp(qp)
+    np.testing.assert_allclose(sol.u, u_ref, atol=1e-6)
+    z = np.concatenate([np.ravel(sol.x), np.ravel(sol.u)])
+    lo = np.concatenate([np.ravel(qp.x_lower.at[0].set(-np.inf)), np.ravel(qp.u_lower)])
+    y = np.concatenate([np.ravel(sol.multipliers.x), np.ravel(sol.multipliers.u)])
+    assert np.all(y[z - lo > 1e-3] >= 0.0)                 # no lower-side multiplier off the bound
+
+
+def test_without_a_fallback_an_unsolved_qp_is_reported():
+    result = step(random_qp(2), None, CAPPED.__class__(qp_active_set_iter=2, qp_fallback=None))
+    assert int(result.status) == QP_NOT_SOLVED and not bool(result.solved)
+    assert not bool(result.solution.converged) and int(result.solution.iterations) == 2
+
+
+def test_a_warm_started_qp_is_solved_by_the_active_set_method():
+    qp = random_qp(1)
+    cold = step(qp, None, jaxpto.SolverOptions(qp_solver="interior_point", qp_max_iter=60, qp_tol=1e-11))
+    assert int(cold.status) == QP_SOLVED
+    warm = step(qp, exact(qp).multipliers, CAPPED)
+    assert int(warm.status) == QP_SOLVED and int(warm.solution.iterations) == 1
+    np.testing.assert_allclose(warm.solution.u, cold.solution.u, atol=1e-6)
+
+
+def test_batched_lanes_with_and_without_fallback_equal_their_own_steps():
+    """Lane 0 warm-started at its solution (no fallback), lane 1 cold and capped (falls back):
+    the fallback then runs for the batch (`batching.when_any`), and each lane still gets its
+    own solution and status."""
+    warm_qp, cold_qp = random_qp(1), random_qp(2)
+    start = exact(warm_qp).multipliers
+    qps = jax.tree.map(lambda a, b: jnp.stack([a, b]), warm_qp, cold_qp)
+    y = jax.tree.map(lambda a: jnp.stack([a, jnp.zeros_like(a)]), start)
+    batched = jax.jit(jax.vmap(lambda qp, y: qp_step(qp, y, CAPPED)))(qps, y)
+    for lane, (qp, y_lane) in enumerate([(warm_qp, start), (cold_qp, None)]):
+        own = step(qp, y_lane, CAPPED)
+        assert int(batched.status[lane]) == int(own.status)
+        assert int(batched.solution.iterations[lane]) == int(own.solution.iterations)
+        np.testing.assert_allclose(batched.solution.u[lane], own.solution.u, atol=1e-9)
+        np.testing.assert_allclose(batched.solution.x[lane], own.solution.x, atol=1e-9)
+    assert [int(s) for s in batched.status] == [QP_SOLVED, QP_SOLVED_BY_FALLBACK]
+
+
+# --------------------------------------------------------------------------- line search
+def _armijo_reference(phi, slope, steps):
+    """The longest step of `steps` with phi(a) <= phi(0) + 1e-4 a min(slope, 0), else the last."""
+    for k, a in enumerate(steps):
+        if phi(a) <= phi(0.0) + 1e-4 * a * min(slope, 0.0):
+            return k
+    return len(steps) - 1
+
+
+@pytest.mark.parametrize("centre", [1.5, 0.3, 0.04, 1e-5, -0.2])
+def test_backtracking_takes_the_longest_armijo_step(centre):
+    """On phi(a) = (a - c)^2 (slope -2c at 0), the step taken is the first of 1, 1/2, ...
+    that decreases phi enough, found here by brute force; without one, the shortest."""
+    phi = lambda a: (a - centre) ** 2
+    steps = jnp.asarray(0.5 ** np.arange(12))
+    k, aux, full = jax.jit(lambda: line_search.backtrack(lambda a: (phi(a), 2.0 * a), phi(0.0), -2.0 * centre, steps))()
+    assert int(k) == _armijo_reference(phi, -2.0 * centre, np.asarray(steps))
+    assert float(aux) == pytest.approx(2.0 * float(steps[int(k)]))      # the point of that step
+    assert float(full) == pytest.approx(phi(1.0))                        # the full step's merit
+
+
+def test_merit_is_the_exact_penalty():
+    terms = MeritTerms(cost=jnp.array(3.0), defect_sum=jnp.array(0.5), violation_sum=jnp.array(0.25),
+                       defect_max=jnp.array(0.4), violation_max=jnp.array(0.2))
+    assert float(line_search.merit(terms, 10.0, 100.0)) == 3.0 + 5.0 + 25.0
+    assert float(terms.feasibility) == 0.4
+
+
+# --------------------------------------------------------------------------- termination
+def _terms(defect_max, violation_max):
+    return MeritTerms(jnp.array(1.0), jnp.array(0.0), jnp.array(0.0), jnp.array(defect_max), jnp.array(violation_max))
+
+
+@pytest.mark.parametrize("finite, stationary, defect, violation, iteration, expected", [
+    (True, True, 1e-12, 0.0, 3, sqp.CONVERGED),
+    (True, True, 1e-12, 0.5, 3, sqp.INFEASIBLE),        # stationary, dynamics met, a bound not
+    (True, True, 1e-3, 0.0, 3, sqp.MAX_ITER),           # stationary but the defects are not closed
+    (True, False, 0.0, 0.0, 3, sqp.MAX_ITER),           # not stationary: go on
+    (True, False, 0.0, 0.0, 5, sqp.MAX_ITER),           # ... until the cap
+    (False, True, 0.0, 0.0, 3, sqp.FAILED),             # a non-finite value wins over everything
+])
+def test_termination_status(finite, stationary, defect, violation, iteration, expected):
+    opts = jaxpto.SolverOptions(max_iter=5, tol_feas=1e-9)
+    status = sqp.termination_status(jnp.array(finite), jnp.array(stationary), _terms(defect, violation),
+                                    jnp.array(iteration), opts)
+    assert int(status) == expected
+
+
+# --------------------------------------------------------------------------- merit slope
+def test_merit_slope_bounds_the_directional_derivative():
+    """The slope the line search uses, grad J' d - mu |defects|_1 + rho (|viol(x + d)|_1 -
+    |viol(x)|_1), is the exact-penalty merit's directional derivative along a QP step that
+    meets the linearised dynamics (the defects' and violations' terms are then exact to first
+    order): checked against a one-sided finite difference of the merit."""
+    cfg = jaxpto.PlannerConfig(horizon=20)
+    opts = jaxpto.SolverOptions()
+    x0 = jnp.array([0.0, -6.0, 0.0, 14.0, 0.0])
+    svs = predict_svs(jnp.array([[25.0, -6.0, 9.0, 0.0]]), cfg.horizon, cfg.dt)
+    params = OCPParams(x0, svs, jnp.array([True]), jnp.asarray(-2.0), jnp.asarray(15.0))
+    rng = np.random.default_rng(0)
+    xs = jnp.asarray(np.cumsum(np.tile([[1.4, 0.0, 0.0, 0.0, 0.0]], (cfg.horizon + 1, 1)), 0)
+                     + np.array([0.0, -6.0, 0.0, 14.0, 0.0]) + 0.01 * rng.normal(size=(cfg.horizon + 1, 5)))
+    xs = xs.at[0].set(x0)
+    us = jnp.zeros((cfg.horizon, 2))
+    bd = sqp._Bounds.of(cfg)
+    model, sub = sqp.linearise(xs, us, params, cfg, opts, bd)
+    qp = qp_step(sub, None, opts).solution
+    terms = sqp.merit_terms(xs, us, params, cfg, bd)
+    mu, rho = 1.1 * float(jnp.max(jnp.abs(qp.costate))), opts.bound_penalty
+    slope = (jnp.sum(model.gx * qp.x) + jnp.sum(model.gu * qp.u) - mu * terms.defect_sum
+             + rho * (jnp.sum(sqp.bound_violation(xs + qp.x, bd.x_lo, bd.x_hi)) - terms.violation_sum))
+    merit = lambda a: float(line_search.merit(sqp.merit_terms(xs + a * qp.x, us + a * qp.u, params, cfg, bd), mu, rho))
+    h = 1e-6
+    assert float(slope) < 0.0                                        # a descent direction
+    assert (merit(h) - merit(0.0)) / h == pytest.approx(float(slope), rel=1e-3)
