@@ -71,8 +71,10 @@ def test_mobil_changes_to_the_free_lane_and_the_controller_settles_there(overtak
     assert 0.0 < t_settle - starts[0] * 0.1 < 6.0
     assert np.all(py <= -2.0 + 0.05) and np.all(np.abs(theta) <= CFG.theta_max + 1e-9)
     assert np.abs(py[-1] + 2.0) < 1e-3 and np.abs(theta[-1]) < 1e-3
-    m = sim.episode_metrics(log)
-    assert m["collisions"] == 0 and m["e_mean"] < 0.2           # overtakes at its cruise speed
+    # it brakes while it is still in the slow car's lane (the IDM follows the nearer leader of
+    # both lanes during a change), then passes at its cruise speed
+    assert sim.episode_metrics(log)["collisions"] == 0 and log.ego[-1, 3] == pytest.approx(15.0, abs=0.05)
+    assert log.ego[-1, 0] > log.svs[-1, 0, 0] + 5.6
 
 
 def test_mobil_does_not_cut_off_a_fast_follower():

@@ -60,4 +60,4 @@ def test_float64_without_changing_the_process_default():
     for name, message in off["errors"].items():
         assert message is not None and "float64" in message and "jaxpto.float64()" in message, name
     assert on["errors"] == {"step_fn": None, "simulate": None}
-    np.testing.assert_array_equal(off["scoped_u0"], on["u0"])       # inside the scope: the same step
+    np.testing.assert_allclose(off["scoped_u0"], on["u0"], rtol=1e-9, atol=1e-12)   # the same step (another jit)
