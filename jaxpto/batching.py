@@ -13,10 +13,6 @@ import jax.numpy as jnp
 from jax import lax
 
 
-def _zeros(fn, *args):
-    return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), jax.eval_shape(fn, *args))
-
-
 def when_any(active, fn, *args):
     """fn(*args) where `active` (a traced bool), zeros of the same structure where not.
 
@@ -24,22 +20,33 @@ def when_any(active, fn, *args):
     for every lane) only if some lane is active, and inactive lanes get zeros. Under several
     nested vmaps the outer ones turn the decision back into a select (fn then runs for every
     outer lane, as with a plain `lax.cond`).
+
+    fn is traced once, to a jaxpr that every branch below evaluates (tracing a solver's
+    Python code is far slower than replaying its jaxpr).
     """
+    closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
+    out_tree = jax.tree.structure(out_shape)
+
+    def call(*args):
+        return jax.tree.unflatten(out_tree, jax.core.eval_jaxpr(closed.jaxpr, closed.consts, *jax.tree.leaves(args)))
+
+    def zeros(*_, lanes=()):
+        return jax.tree.map(lambda s: jnp.zeros(lanes + s.shape, s.dtype), out_shape)
 
     def select(active, *args):
         """fn on every lane, zeros on the inactive ones; active (lanes,)."""
         lanes = lambda a: active.reshape(active.shape + (1,) * (a.ndim - 1))
-        return jax.tree.map(lambda a: jnp.where(lanes(a), a, jnp.zeros_like(a)), jax.vmap(fn)(*args))
+        return jax.tree.map(lambda a: jnp.where(lanes(a), a, jnp.zeros_like(a)), jax.vmap(call)(*args))
 
     @jax.custom_batching.custom_vmap
     def run(active, *args):
-        return lax.cond(active, fn, lambda *a: _zeros(fn, *a), *args)
+        return lax.cond(active, call, zeros, *args)
 
     @run.def_vmap
     def _rule(axis_size, in_batched, active, *args):
         full = lambda a, batched: a if batched else jnp.broadcast_to(a, (axis_size,) + jnp.shape(a))
         active, *args = jax.tree.map(full, (active, *args), tuple(in_batched))
-        out = lax.cond(jnp.any(active), select, lambda _, *a: _zeros(jax.vmap(fn), *a), active, *args)
+        out = lax.cond(jnp.any(active), select, lambda *_: zeros(lanes=(axis_size,)), active, *args)
         return out, jax.tree.map(lambda _: True, out)
 
     return run(jnp.asarray(active, bool), *args)

@@ -47,7 +47,7 @@ def episode_summary(scenario: Scenario, policy: Policy,
     metrics = trajectory_metrics(rollout.ego, rollout.inputs, rollout.svs, policy.cfg,
                                  **decision_arrays(rollout.info))
     metrics["failed"] = (100.0 * jnp.mean((rollout.info.status == FAILED).astype(float))
-                         if isinstance(rollout.info, Plan) else jnp.nan)
+                         if isinstance(rollout.info, Plan) else jnp.full((), jnp.nan))
     return metrics
 
 

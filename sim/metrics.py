@@ -60,6 +60,9 @@ def _switch_back_mask(y_goal, dt: float, window: float = SWITCH_BACK_WINDOW):
     return switch & back
 
 
+_switch_back_mask_jit = jax.jit(_switch_back_mask, static_argnums=(1, 2))
+
+
 @in_float64
 def switch_backs(y_goal, dt: float, window: float = SWITCH_BACK_WINDOW) -> np.ndarray:
     """(K,) bool: decision k returns to a lane left by an earlier switch less than `window`
@@ -69,7 +72,7 @@ def switch_backs(y_goal, dt: float, window: float = SWITCH_BACK_WINDOW) -> np.nd
     switch at step j leaves lane y_goal[j-1]. Decision k is a switch back if it is a switch
     and y_goal[k] equals the lane left at some switch j < k with (k - j) dt < window.
     """
-    return np.asarray(_switch_back_mask(np.asarray(y_goal, float), float(dt), window))
+    return np.asarray(_switch_back_mask_jit(jnp.asarray(y_goal, float), float(dt), window))
 
 
 def _perceived_index(ego, svs, n_perceived: int):
@@ -117,18 +120,19 @@ def trajectory_metrics(ego, inputs, svs, cfg: PlannerConfig, y_goal, admissible=
     begins = overlap & ~jnp.concatenate([jnp.zeros_like(overlap[:1]), overlap[:-1]])
     ahead = svs[1:, :, 0] > ego[1:, None, 0]
     K = inputs.shape[0]
-    percent = (lambda mask: 100.0 * jnp.mean(mask.astype(float))) if K else (lambda mask: jnp.nan)
+    nan = jnp.full((), jnp.nan)
+    percent = (lambda mask: 100.0 * jnp.mean(mask.astype(float))) if K else (lambda mask: nan)
     distance = jnp.min(jnp.hypot(svs[1:, :, 0] - ego[1:, None, 0], svs[1:, :, 1] - ego[1:, None, 1]),
                        axis=-1, initial=jnp.inf)
     return dict(
         e_mean=jnp.mean(speed_error), e_max=jnp.max(speed_error),
-        A_mean=jnp.mean(jnp.abs(inputs[:, 0])) if K else jnp.nan,
+        A_mean=jnp.mean(jnp.abs(inputs[:, 0])) if K else nan,
         S_min=jnp.min(min_barrier(ego[1:], svs[1:], cfg), initial=jnp.inf),
         d_min=jnp.min(distance, initial=jnp.inf),
         collisions=jnp.sum(jnp.any(overlap, axis=-1)),
         contacts=jnp.sum(begins), ev_at_fault=jnp.sum(begins & ahead),
-        P_safe=jnp.nan if admissible is None else percent(jnp.all(admissible, axis=-1)),
-        no_safe=jnp.nan if admissible is None else percent(~jnp.any(admissible, axis=-1)),
+        P_safe=nan if admissible is None else percent(jnp.all(admissible, axis=-1)),
+        no_safe=nan if admissible is None else percent(~jnp.any(admissible, axis=-1)),
         L_long=ego[-1, 0] - ego[0, 0],
         P_LC=percent(~_switch_back_mask(y_goal, cfg.dt)))
 

@@ -75,15 +75,16 @@ def _python(code, env=None, timeout=600):
 
 
 def test_sharded_over_two_devices_equals_one_device():
+    # the sharding is the same for every policy: the baseline driver compiles in a second
     out = _python("""
-        import dataclasses, jax, numpy as np, jaxpto
+        import dataclasses, jax, numpy as np, jaxpto, sim
         from sim.batch import run_batch
         from sim.random_scenarios import SETTINGS, random_scenarios
         assert jax.device_count() == 2
-        scenarios = random_scenarios(jax.random.key(5), 5, dataclasses.replace(SETTINGS["mixed"], duration=1.0, n_svs=6))
-        planner = jaxpto.Planner(jaxpto.PlannerConfig(horizon=20), "pto3")
-        two = run_batch(scenarios, planner, chunk_size=4, progress=False)
-        one = run_batch(scenarios, planner, chunk_size=4, devices=jax.devices()[:1], progress=False)
+        scenarios = random_scenarios(jax.random.key(5), 5, dataclasses.replace(SETTINGS["mixed"], duration=3.0, n_svs=6))
+        driver = sim.driver("idm-mobil", jaxpto.PlannerConfig())
+        two = run_batch(scenarios, driver, chunk_size=4, progress=False)
+        one = run_batch(scenarios, driver, chunk_size=4, devices=jax.devices()[:1], progress=False)
         assert (two.n_devices, one.n_devices) == (2, 1)
         for name in one.metrics:
             np.testing.assert_array_equal(two.metrics[name], one.metrics[name], err_msg=name)
@@ -100,9 +101,10 @@ def _free_port():
 
 def test_two_processes_equal_one(tmp_path):
     # `python -m sim batch` in two processes (gloo collectives on the CPU), one device each,
-    # against run_batch on the same scenarios in this process
+    # against run_batch on the same scenarios in this process (the baseline driver: the
+    # machinery is the same for every policy, and it compiles in a second)
     coordinator = f"localhost:{_free_port()}"
-    args = ["-m", "sim", "batch", "--n", "3", "--planner", "pto1", "--behaviour", "mixed", "--duration", "1",
+    args = ["-m", "sim", "batch", "--n", "3", "--planner", "idm-mobil", "--behaviour", "mixed", "--duration", "3",
             "--n-svs", "6", "--seed", "2", "--no-progress", "--coordinator", coordinator, "--num-processes", "2"]
     procs = [subprocess.Popen([sys.executable, *args, "--process-id", str(i), "--out", str(tmp_path / f"p{i}.json")],
                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
@@ -111,10 +113,11 @@ def test_two_processes_equal_one(tmp_path):
         assert p.returncode == 0, err[-3000:]
     multi = json.loads((tmp_path / "p0.json").read_text())
     assert not (tmp_path / "p1.json").exists()                 # only process 0 writes
-    assert multi["runs"]["pto1/mixed"]["n_processes"] == 2 and multi["runs"]["pto1/mixed"]["n_devices"] == 2
-    scenarios = random_scenarios(jax.random.key(2), 3, dataclasses.replace(SETTINGS["mixed"], duration=1.0, n_svs=6))
-    here = run_batch(scenarios, jaxpto.Planner(jaxpto.PlannerConfig(), "pto1"), progress=False)
-    for name, values in multi["episodes"]["pto1/mixed"].items():
+    run = multi["runs"]["idm-mobil/mixed"]
+    assert run["n_processes"] == 2 and run["n_devices"] == 2
+    scenarios = random_scenarios(jax.random.key(2), 3, dataclasses.replace(SETTINGS["mixed"], duration=3.0, n_svs=6))
+    here = run_batch(scenarios, sim.driver("idm-mobil", jaxpto.PlannerConfig()), progress=False)
+    for name, values in multi["episodes"]["idm-mobil/mixed"].items():
         np.testing.assert_array_equal(values, here.metrics[name], err_msg=name)
 
 
@@ -174,8 +177,10 @@ def test_batch_metrics_count_the_episodes(batch):
     assert s["collision"]["k"] == int(np.sum(batch.metrics["contacts"] > 0))
 
 
-def test_cli_refuses_bad_arguments():
-    for bad in (["--n", "0"], ["--planner", "pto4"], ["--num-processes", "2"], ["--duration", "-1"],
-                ["--n-svs", "0"]):
-        out = subprocess.run([sys.executable, "-m", "sim", "batch", *bad], capture_output=True, text=True)
-        assert out.returncode == 2 and "error" in out.stderr
+@pytest.mark.parametrize("bad", [["--n", "0"], ["--planner", "pto4"], ["--num-processes", "2"],
+                                 ["--duration", "-1"], ["--n-svs", "0"]])
+def test_cli_refuses_bad_arguments(bad, capsys):
+    from sim.batch_cli import parse_args
+    with pytest.raises(SystemExit) as exit_:
+        parse_args(bad)
+    assert exit_.value.code == 2 and "error" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 import math
 from typing import NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -43,11 +44,14 @@ def make_log(K=10, speed=15.0, svs=None, **fields):
     return Case(**base)
 
 
+_metrics = jax.jit(trajectory_metrics, static_argnames=("cfg",))
+
+
 def metrics(case: Case) -> dict:
     """trajectory_metrics of the case as Python floats."""
     admissible = None if case.admissible is None else jnp.asarray(case.admissible)
-    out = trajectory_metrics(jnp.asarray(case.ego), jnp.asarray(case.inputs), jnp.asarray(case.svs), case.cfg,
-                             jnp.asarray(case.y_goal), admissible)
+    out = _metrics(jnp.asarray(case.ego), jnp.asarray(case.inputs), jnp.asarray(case.svs), case.cfg,
+                   jnp.asarray(case.y_goal), admissible)
     return {k: float(v) for k, v in out.items()}
 
 
