@@ -8,7 +8,8 @@ jaxpto changes no global setting and that the entry points work without it.
 Many tests, the notebooks and the command-line tests (subprocesses) compile the same
 programs (a closed-loop episode of the paper's scenario, a planner step, ...). JAX's
 persistent compilation cache, in a fresh directory per session, lets every process after
-the first load them instead of compiling again. The environment variable reaches the
+the first load them instead of compiling again; the notebooks and command-line tests run
+last, to find them there. The environment variable reaches the
 subprocesses and notebook kernels; `jax.config` covers this process, whatever imported jax
 first. A directory given by the caller (JAX_COMPILATION_CACHE_DIR) is used as it is.
 """
@@ -27,6 +28,15 @@ import jax  # noqa: E402  (after the environment is set)
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_enable_x64", True)
+
+
+# tests that run programs other tests compile too (the paper's episodes): last, so that they
+# find them in the persistent cache instead of compiling them again at the same time
+RUN_LAST = ("test_notebooks.py", "test_cli_")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    items.sort(key=lambda item: any(tag in item.nodeid for tag in RUN_LAST))
 
 
 def pytest_sessionfinish(session, exitstatus):

@@ -306,6 +306,7 @@ def test_a_baseline_driver_logs_its_scene_and_plots_without_candidates(tmp_path)
 def test_cli_writes_a_recording(tmp_path):
     from sim.__main__ import main
     path = tmp_path / "cli.rrd"
-    assert main(["--planner", "pto1", "--duration", "0.5", "--no-timing", "--rerun", str(path)]) == 0
+    # the paper's episode: the program tests/test_closed_loop.py compiles too
+    assert main(["--planner", "pto1", "--no-timing", "--rerun", str(path)]) == 0
     assert run_cli("rrd", "verify", str(path)).returncode == 0
     assert "/pto1/scene/candidates" in entity_paths(path)

@@ -122,7 +122,7 @@ def test_termination_status(finite, stationary, defect, violation, iteration, ex
 
 
 # --------------------------------------------------------------------------- merit slope
-def test_merit_slope_bounds_the_directional_derivative():
+def test_merit_slope_is_the_directional_derivative():
     """The slope the line search uses, grad J' d - mu |defects|_1 + rho (|viol(x + d)|_1 -
     |viol(x)|_1), is the exact-penalty merit's directional derivative along a QP step that
     meets the linearised dynamics (the defects' and violations' terms are then exact to first
@@ -138,13 +138,19 @@ def test_merit_slope_bounds_the_directional_derivative():
     xs = xs.at[0].set(x0)
     us = jnp.zeros((cfg.horizon, 2))
     bd = sqp._Bounds.of(cfg)
-    model, sub = sqp.linearise(xs, us, params, cfg, opts, bd)
-    qp = qp_step(sub, None, opts).solution
-    terms = sqp.merit_terms(xs, us, params, cfg, bd)
-    mu, rho = 1.1 * float(jnp.max(jnp.abs(qp.costate))), opts.bound_penalty
-    slope = (jnp.sum(model.gx * qp.x) + jnp.sum(model.gu * qp.u) - mu * terms.defect_sum
-             + rho * (jnp.sum(sqp.bound_violation(xs + qp.x, bd.x_lo, bd.x_hi)) - terms.violation_sum))
-    merit = lambda a: float(line_search.merit(sqp.merit_terms(xs + a * qp.x, us + a * qp.u, params, cfg, bd), mu, rho))
-    h = 1e-6
+    rho, h = opts.bound_penalty, 1e-6
+
+    @jax.jit
+    def slope_and_difference(xs, us):
+        model, sub = sqp.linearise(xs, us, params, cfg, opts, bd)
+        qp = qp_step(sub, None, opts).solution
+        terms = sqp.merit_terms(xs, us, params, cfg, bd)
+        mu = 1.1 * jnp.max(jnp.abs(qp.costate))
+        slope = (jnp.sum(model.gx * qp.x) + jnp.sum(model.gu * qp.u) - mu * terms.defect_sum
+                 + rho * (jnp.sum(sqp.bound_violation(xs + qp.x, bd.x_lo, bd.x_hi)) - terms.violation_sum))
+        merit = lambda a: line_search.merit(sqp.merit_terms(xs + a * qp.x, us + a * qp.u, params, cfg, bd), mu, rho)
+        return slope, (merit(h) - merit(0.0)) / h
+
+    slope, difference = slope_and_difference(xs, us)
     assert float(slope) < 0.0                                        # a descent direction
-    assert (merit(h) - merit(0.0)) / h == pytest.approx(float(slope), rel=1e-3)
+    assert float(difference) == pytest.approx(float(slope), rel=1e-3)
