@@ -59,8 +59,8 @@ def best_start(result: sqp.SQPResult):
 
 
 @partial(jit, static_argnames=("cfg", "opts"))
-def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts):
-    params = ocp_params(x0, svs, y_goal, v_ref, cfg)
+def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts, valid=None):
+    params = ocp_params(x0, svs, y_goal, v_ref, cfg, valid)
     if xs is None:
         xs, us = initial_guesses(x0, params.y_goal, params.v_ref, cfg)
     result = jax.vmap(sqp.solve, in_axes=(None, 0, 0, None, None))(params, xs, us, cfg, opts)
@@ -69,13 +69,14 @@ def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts):
 
 @in_float64
 def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, init=None,
-              options: SolverOptions | None = None) -> OCPSolution:
+              options: SolverOptions | None = None, valid=None) -> OCPSolution:
     """Solve one candidate's OCP to convergence.
 
     x0 (5,) initial EV state; svs (n, 4) SVs [ox, oy, vx, vy] (the nearest
     cfg.n_perceived are used); y_goal lateral goal (m); v_ref speed reference (m/s,
     default cfg.v_goal); init: optional (xs (N+1, 5), us (N, 2)) initial guess, else the
-    multi-start family; options: SolverOptions (default: full convergence).
+    multi-start family; options: SolverOptions (default: full convergence); valid: optional
+    (n,) bool marking the real rows of svs (pad svs to a fixed n to avoid recompiling).
     """
     cfg = PlannerConfig() if cfg is None else cfg
     options = SolverOptions() if options is None else options
@@ -89,13 +90,17 @@ def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, ini
     y_goal = as_scalar(y_goal, "y_goal")
     v_ref = cfg.v_goal if v_ref is None else as_scalar(v_ref, "v_ref")
     candidate_sets.resolve([(y_goal, v_ref)], cfg)       # the goal on the road, v_ref within bounds
+    if valid is not None:
+        valid = np.asarray(valid, bool)
+        if valid.shape != (svs.shape[0],):
+            raise ValueError(f"valid must have shape ({svs.shape[0]},), got {valid.shape}")
     xs = us = None
     if init is not None:
         if len(init) != 2:
             raise ValueError("init must be a pair (xs (N+1, 5), us (N, 2))")
         xs = as_array(init[0], (N + 1, NX), "init[0] (xs)")[None]
         us = as_array(init[1], (N, NU), "init[1] (us)")[None]
-    result, best = _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, options)
+    result, best = _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, options, valid)
     result, b = jax.device_get((result, best))
     return OCPSolution(
         x=result.x[b], u=result.u[b], cost=float(result.cost[b]),

@@ -25,6 +25,7 @@ if _OWN_CACHE:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxpto-tests-xla-cache-")
 
 import jax  # noqa: E402  (after the environment is set)
+import pytest  # noqa: E402
 
 jax.config.update("jax_compilation_cache_dir", os.environ["JAX_COMPILATION_CACHE_DIR"])
 jax.config.update("jax_enable_x64", True)
@@ -33,9 +34,17 @@ jax.config.update("jax_enable_x64", True)
 # tests that run programs other tests compile too (the paper's episodes): last, so that they
 # find them in the persistent cache instead of compiling them again at the same time
 RUN_LAST = ("test_notebooks.py", "test_cli_")
+# modules that run the same episode: one worker
+SHARED_GROUPS = {"tests/test_plots.py": "tests/test_rerun.py"}
 
 
 def pytest_collection_modifyitems(session, config, items):
+    """With `-n 2 --dist loadgroup` (the README's command) each test module runs on one
+    worker, so that its module-scoped fixtures and compiled programs are made once; each
+    notebook is a group of its own."""
+    for item in items:
+        group = item.name if "test_notebooks.py" in item.nodeid else item.nodeid.split("::")[0]
+        item.add_marker(pytest.mark.xdist_group(SHARED_GROUPS.get(group, group)))
     items.sort(key=lambda item: any(tag in item.nodeid for tag in RUN_LAST))
 
 

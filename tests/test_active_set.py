@@ -7,9 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import jaxpto
 from jaxpto import active_set, interior_point
-from ocp_problems import problems
 from random_qps import ipopt_qp, kkt_residuals, random_qp
 
 solve = jax.jit(active_set.solve, static_argnames=("max_iter", "tol"))
@@ -72,15 +70,3 @@ def test_a_capped_cold_start_reports_not_converged():
     sol = solve(random_qp(2), None, max_iter=2, tol=1e-10)
     assert not bool(sol.converged) and int(sol.iterations) == 2
     assert np.all(np.isfinite(sol.x)) and np.isfinite(float(sol.residual))
-
-
-@pytest.mark.parametrize("name", ["cut_in_right"])
-def test_sqp_reaches_the_same_optimum_with_either_qp_solver(name):
-    p = next(p for p in problems() if p["name"] == name)
-    args = (p["x0"], p["svs"][p["mask"]], p["y_goal"], jaxpto.PlannerConfig())
-    active = jaxpto.solve_ocp(*args, v_ref=p["v_ref"])
-    interior = jaxpto.solve_ocp(*args, v_ref=p["v_ref"],
-                                options=jaxpto.SolverOptions(qp_solver="interior_point"))
-    assert active.status == interior.status == "converged"
-    assert abs(active.cost - interior.cost) <= 1e-8 * abs(interior.cost)
-    np.testing.assert_allclose(active.x, interior.x, atol=1e-5)

@@ -19,7 +19,7 @@ from sim.batch import run_batch
 from sim.random_scenarios import SETTINGS, random_scenarios, scenario_at
 from sim.stats import summarise, wilson_interval
 
-SHORT = dataclasses.replace(SETTINGS["mixed"], duration=2.0, n_svs=8)
+SHORT = dataclasses.replace(SETTINGS["mixed"], duration=2.0, n_svs=3)   # test_closed_loop's episode size
 
 
 @pytest.fixture(scope="module")

@@ -31,9 +31,8 @@ def comparison(request):
     ipopt = IpoptOCP(ref_cfg)
     polish = IpoptOCP(ref_cfg, extra_options={"bound_push": 1e-12, "bound_frac": 1e-12})
     rows = []
-    for p in PROBLEMS:
-        svs = p["svs"][p["mask"]]
-        ours = jaxpto.solve_ocp(p["x0"], svs, p["y_goal"], cfg, v_ref=p["v_ref"])
+    for p in PROBLEMS:      # every problem's three SV rows, the masked ones invalid: one compile
+        ours = jaxpto.solve_ocp(p["x0"], p["svs"], p["y_goal"], cfg, v_ref=p["v_ref"], valid=p["mask"])
         polished = polish.solve(p["x0"], p["svs"], p["mask"], p["y_goal"], p["v_ref"], init=(ours.x, ours.u))
         xs, us = initial_guesses(jnp.asarray(p["x0"]), p["y_goal"], p["v_ref"], cfg)
         best, _ = ipopt.solve_multistart(p["x0"], p["svs"], p["mask"], p["y_goal"], p["v_ref"],
@@ -64,10 +63,62 @@ def test_an_optimum_as_initial_guess_stays_the_optimum():
     """`init=`: started from its own converged solution, solve_ocp is done in one or two
     iterations (the first confirms stationarity) at the same cost, from the one start given."""
     cfg, p = PRESETS["default"], PROBLEMS[0]
-    args = (p["x0"], p["svs"][p["mask"]], p["y_goal"], cfg)
-    ours = jaxpto.solve_ocp(*args, v_ref=p["v_ref"])
-    again = jaxpto.solve_ocp(*args, v_ref=p["v_ref"], init=(ours.x, ours.u))
+    args = (p["x0"], p["svs"], p["y_goal"], cfg)
+    ours = jaxpto.solve_ocp(*args, v_ref=p["v_ref"], valid=p["mask"])
+    again = jaxpto.solve_ocp(*args, v_ref=p["v_ref"], init=(ours.x, ours.u), valid=p["mask"])
     assert ours.status == again.status == "converged" and again.iterations <= 2 and again.start == 0
     assert len(again.start_costs) == 1
     assert again.cost == pytest.approx(ours.cost, rel=1e-9)
     np.testing.assert_allclose(again.x, ours.x, atol=1e-6)
+
+
+def test_invalid_rows_are_not_there():
+    """`valid=`: padding svs with invalid rows solves the same problem as the real rows alone
+    (masked SVs cost exactly zero), so a fixed-size array avoids recompiling."""
+    p = next(p for p in PROBLEMS if not all(p["mask"]))
+    cfg = PRESETS["default"]
+    padded = jaxpto.solve_ocp(p["x0"], p["svs"], p["y_goal"], cfg, v_ref=p["v_ref"], valid=p["mask"])
+    alone = jaxpto.solve_ocp(p["x0"], p["svs"][p["mask"]], p["y_goal"], cfg, v_ref=p["v_ref"])
+    assert padded.status == alone.status and padded.cost == pytest.approx(alone.cost, rel=1e-12)
+    np.testing.assert_allclose(padded.x, alone.x, rtol=1e-12, atol=1e-12)
+
+
+def _three_rows(svs):
+    """svs (n <= 3, 4) padded to three rows with invalid ones: the program the comparison
+    above compiled (`valid=`), no new compile."""
+    svs = np.asarray(svs, float)
+    return np.concatenate([svs, np.zeros((3 - len(svs), 4))]), np.arange(3) < len(svs)
+
+
+def test_an_sv_on_the_ev_gives_a_finite_solution():
+    svs, valid = _three_rows([[0.0, -6.0, 15.0, 0.0]])                  # SV centre on the EV
+    sol = jaxpto.solve_ocp(np.array([0.0, -6.0, 0.0, 15.0, 0.0]), svs, -6.0, valid=valid)
+    assert sol.status != "failed" and np.all(np.isfinite(sol.x)) and np.isfinite(sol.cost)
+    assert sol.x.shape == (51, 5) and sol.u.shape == (50, 2) and isinstance(sol.iterations, int)
+
+
+def test_outside_the_bounds_is_infeasible_by_the_least_possible_violation():
+    """From v = 25 > v_max = 24 even braking at a_min leaves v_1 = 25 - 1.5 * 0.1 = 24.85:
+    no plan meets the state bounds, so the status is `infeasible`, and the exact penalty
+    finds the least violation, 0.85 at k = 1, by braking as hard as possible (the other
+    bounds are violated less: theta_1 >= 0.3 - 2 * 0.1^2 / 2 = 0.29, 0.063 above its bound)."""
+    x0 = np.array([0.0, -11.0, 0.3, 25.0, 0.0])
+    svs, valid = _three_rows([[200.0, -2.0, 10.0, 0.0]])
+    sol = jaxpto.solve_ocp(x0, svs, -6.0, valid=valid)
+    assert sol.status == "infeasible" and set(sol.start_status) == {"infeasible"}
+    assert sol.feasibility == pytest.approx(0.85, abs=1e-9)
+    assert sol.u[0, 0] == pytest.approx(-1.5, abs=1e-9)
+    assert np.all(np.isfinite(sol.x)) and np.isfinite(sol.cost)
+
+
+def test_the_sqp_reaches_the_same_optimum_with_either_qp_solver():
+    """The SQP with the active-set QP (default) and with the interior point alone, from the
+    same starts, on a problem with active bounds: the same optimum."""
+    p = next(p for p in PROBLEMS if p["name"] == "cut_in_right")
+    args = (p["x0"], p["svs"], p["y_goal"], PRESETS["default"])
+    active = jaxpto.solve_ocp(*args, v_ref=p["v_ref"], valid=p["mask"])
+    interior = jaxpto.solve_ocp(*args, v_ref=p["v_ref"], valid=p["mask"],
+                                options=jaxpto.SolverOptions(qp_solver="interior_point"))
+    assert active.status == interior.status == "converged"
+    assert abs(active.cost - interior.cost) <= 1e-8 * abs(interior.cost)
+    np.testing.assert_allclose(active.x, interior.x, atol=1e-5)

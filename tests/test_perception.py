@@ -1,7 +1,6 @@
 """Perception (SPEC §3): the n_perceived nearest real SVs, nearest first, padded with masked
-zero rows; checked against a numpy sort of the centre distances, and through the planner."""
+zero rows; checked against a numpy sort of the centre distances."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -37,18 +36,12 @@ def test_perceive_takes_the_nearest_valid_svs(n, seed):
     np.testing.assert_array_equal(rows, want_rows)
 
 
-def test_padding_with_invalid_rows_does_not_change_the_plan():
-    """A fixed-size SV array with invalid rows (to avoid recompiling as traffic changes) plans
-    exactly as the real rows alone: masked entries cost exactly zero."""
+def test_valid_must_match_the_svs():
+    """`valid=` marks real rows of a padded array (solve_ocp's padding test: tests/test_ocp.py);
+    a mask of the wrong shape is rejected before anything is compiled."""
     planner = jaxpto.Planner(jaxpto.PlannerConfig(), "pto1")
-    svs = np.array([[30.0, -6.0, 9.0, 0.0], [20.0, -2.0, 10.0, 0.0]])
-    padded = np.concatenate([svs, [[13.0, -6.0, 14.0, 0.0], [0.0, 0.0, 0.0, 0.0]]])   # nearest, but invalid
-    valid = np.array([True, True, False, False])
-    plan, memory = planner.step(planner.init(X), X, svs)
-    plan_padded, memory_padded = planner.step(planner.init(X), X, padded, valid=valid)
-    np.testing.assert_array_equal(plan_padded.x, plan.x)
-    np.testing.assert_array_equal(plan_padded.u, plan.u)
-    np.testing.assert_array_equal(plan_padded.perceived_index, plan.perceived_index)
-    jax.tree.map(np.testing.assert_array_equal, memory_padded, memory)
+    padded = np.array([[30.0, -6.0, 9.0, 0.0], [20.0, -2.0, 10.0, 0.0], [13.0, -6.0, 14.0, 0.0], [0.0] * 4])
     with pytest.raises(ValueError, match=r"valid must have shape \(4,\)"):
-        planner.step(planner.init(X), X, padded, valid=valid[:3])
+        planner.step(planner.init(X), X, padded, valid=np.array([True, True, False]))
+    with pytest.raises(ValueError, match=r"valid must have shape \(4,\)"):
+        jaxpto.solve_ocp(X, padded, -6.0, valid=np.array([True]))

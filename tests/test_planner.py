@@ -76,7 +76,9 @@ def test_a_failed_candidate_reports_failed_with_a_finite_plan_and_restarts_cold(
     cold one from the next state."""
     svs = SVS.copy()
     svs[0, 2] = np.nan
-    plan, memory = jax.jit(pto3.step_fn)(pto3.init(X0), jnp.asarray(X0), jnp.asarray(svs))
+    # the validated step rejects NaN: call its compiled program directly
+    plan, memory = planner_module._plan_step_jit(pto3.init(X0), X0, svs, jnp.asarray(pto3.targets), pto3.cfg,
+                                                 pto3.options, None)
     assert [jaxpto.STATUS_NAMES[int(s)] for s in plan.status] == ["failed"] * pto3.n_candidates
     for name in ("x", "u", "u0"):
         assert np.all(np.isfinite(getattr(plan, name))), name
@@ -116,8 +118,9 @@ def test_real_time_mode_does_one_iteration():
 @pytest.mark.parametrize("case", ["sv_on_top", "no_svs", "many_svs", "outside_bounds", "standstill"])
 def test_hostile_but_valid_input_gives_a_finite_plan(pto3, case):
     x, svs = X0.copy(), SVS
-    if case == "sv_on_top":
-        svs = np.array([[0.0, -6.0, 15.0, 0.0]])
+    if case == "sv_on_top":         # on the EV; three far away (the fixture's four rows: no new compile)
+        svs = np.array([[0.0, -6.0, 15.0, 0.0], [200.0, -2.0, 10.0, 0.0], [-200.0, -10.0, 10.0, 0.0],
+                        [300.0, -6.0, 9.0, 0.0]])
     elif case == "no_svs":
         svs = np.zeros((0, 4))
     elif case == "many_svs":
@@ -204,22 +207,3 @@ def test_presets():
     assert paper.replace(safety_lambda=5e5) == default and hash(paper.replace(safety_lambda=5e5)) == hash(default)
     with pytest.raises(Exception):
         default.horizon = 3                                # frozen
-
-
-def test_solve_ocp_with_an_sv_on_the_ev_is_finite():
-    sol = jaxpto.solve_ocp(X0, np.array([[0.0, -6.0, 15.0, 0.0]]), -6.0)   # SV centre on the EV
-    assert sol.status != "failed" and np.all(np.isfinite(sol.x)) and np.isfinite(sol.cost)
-    assert sol.x.shape == (51, 5) and sol.u.shape == (50, 2) and isinstance(sol.iterations, int)
-
-
-def test_solve_ocp_outside_the_bounds_is_infeasible_by_the_least_possible_violation():
-    """From v = 25 > v_max = 24 even braking at a_min leaves v_1 = 25 - 1.5 * 0.1 = 24.85:
-    no plan meets the state bounds, so the status is `infeasible`, and the exact penalty
-    finds the least violation, 0.85 at k = 1, by braking as hard as possible (the other
-    bounds are violated less: theta_1 >= 0.3 - 2 * 0.1^2 / 2 = 0.29, 0.063 above its bound)."""
-    x0 = np.array([0.0, -11.0, 0.3, 25.0, 0.0])
-    sol = jaxpto.solve_ocp(x0, np.array([[200.0, -2.0, 10.0, 0.0]]), -6.0)
-    assert sol.status == "infeasible" and set(sol.start_status) == {"infeasible"}
-    assert sol.feasibility == pytest.approx(0.85, abs=1e-9)
-    assert sol.u[0, 0] == pytest.approx(-1.5, abs=1e-9)
-    assert np.all(np.isfinite(sol.x)) and np.isfinite(sol.cost)
