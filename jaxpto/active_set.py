@@ -1,19 +1,21 @@
-"""The box-constrained QP (`qp.BoxQP`) by a primal-dual active-set method, warm-started from
-bound multipliers.
+"""The QP (`qp.StageQP`) by a primal-dual active-set method, warm-started from inequality
+multipliers.
 
-The bounds are the only inequalities, so the KKT conditions are, per bounded component z_i
-with multiplier y_i (y = lam_upper - lam_lower; stationarity H z + g + y + dynamics = 0):
-    lower < z_i < upper          =>  y_i = 0                         (free)
-    z_i = upper (lower)          =>  0 <= y_i (-y_i) <= rho          (active)
-    z_i > upper (< lower)        =>  y_i = rho (-rho)                (violated: soft bounds only)
+Every inequality bounds a component w_i of w = G z (a bound on z, or a general row C_k x_k),
+so the KKT conditions are, per bounded w_i with multiplier y_i (y = lam_upper - lam_lower;
+stationarity H z + g + G'y + dynamics = 0):
+    lower < w_i < upper          =>  y_i = 0                         (free)
+    w_i = upper (lower)          =>  0 <= y_i (-y_i) <= rho          (active)
+    w_i > upper (< lower)        =>  y_i = rho (-rho)                (violated: soft ones only)
 Each iteration solves the LQ problem that imposes a guess of these sets, and updates the
 guess by the primal-dual active-set rule: an active side stays while its multiplier has the
 right sign and becomes violated once it reaches rho, a violated side stays while z is beyond
-the bound, a free component becomes active where z is beyond a bound. A violated side adds
-its linear cost +-rho; an active one the augmented-Lagrangian term
-    sigma/2 (z_i - bound_i)^2 + y_i (z_i - bound_i)        (y_i: the current estimate),
-whose minimiser satisfies z_i = bound_i + (y_i,new - y_i)/sigma: the bound, to round-off
+the bound, a free component becomes active where w is beyond a bound. A violated side adds
+its linear cost +-rho w_i; an active one the augmented-Lagrangian term
+    sigma/2 (w_i - bound_i)^2 + y_i (w_i - bound_i)        (y_i: the current estimate),
+whose minimiser satisfies w_i = bound_i + (y_i,new - y_i)/sigma: the bound, to round-off
 once the multiplier estimate has settled (sigma is large against the problem's curvature).
+On a general row the term adds sigma c c' to its stage's Hessian (`qp.constraint_curvature`).
 One iteration is one Riccati sweep pair (`riccati.solve_lq`).
 
 Warm-started from the multipliers of a similar QP (the previous SQP iteration's, or the
@@ -33,12 +35,13 @@ import jax
 import jax.numpy as jnp
 
 from . import riccati
-from .qp import BoxQP, QPSolution, StageVectors, bounds, flatten, gradient_scale, unflatten
+from .qp import (QPSolution, StageQP, StageVectors, bounds, constraint_adjoint, constraint_curvature,
+                 constraint_values, flat_multipliers, flatten, gradient_scale, has_rows, split_multipliers, unflatten)
 
 
 class _Sets(NamedTuple):
-    """Flat bool (n,) each: which bound sides are active (z at the bound) or violated (soft
-    bounds only: z beyond the bound at the linear cost rho)."""
+    """Flat bool (n_w,) each: which inequality sides are active (w at the bound) or violated
+    (soft ones only: w beyond the bound at the linear cost rho)."""
 
     act_up: jax.Array
     act_lo: jax.Array
@@ -47,7 +50,7 @@ class _Sets(NamedTuple):
 
 
 class _Bounds(NamedTuple):
-    """Flat (n,): has_lo, has_up whether a side exists; lower0, upper0 the bounds (0 where
+    """Flat (n_w,): has_lo, has_up whether a side exists; lower0, upper0 the bounds (0 where
     none); rho the penalty (+inf: hard); rho0 the penalty (0 where hard)."""
 
     has_lo: jax.Array
@@ -60,31 +63,36 @@ class _Bounds(NamedTuple):
 
 class _State(NamedTuple):
     z: jax.Array          # (n,) primal [x.ravel(), u.ravel()]
-    y: jax.Array          # (n,) bound multipliers, lam_upper - lam_lower
+    y: jax.Array          # (n_w,) inequality multipliers, lam_upper - lam_lower
     costate: jax.Array    # (N, nx)
     sets: _Sets           # the sets the next iteration solves for
     iteration: jax.Array
     residual: jax.Array
 
 
-def _flat_bounds(qp: BoxQP) -> _Bounds:
+def _flat_bounds(qp: StageQP) -> _Bounds:
     lower, upper, rho = bounds(qp)
     has_lo, has_up = jnp.isfinite(lower), jnp.isfinite(upper)
     return _Bounds(has_lo, has_up, jnp.where(has_lo, lower, 0.0), jnp.where(has_up, upper, 0.0),
                    rho, jnp.where(jnp.isfinite(rho), rho, 0.0))
 
 
-def _peaks(qp: BoxQP, violation):
-    """Flat bool (n,): True for every input and for a state component whose violation is not
-    smaller than at the neighbouring stages (its local maxima along the horizon)."""
-    v_x, v_u = unflatten(qp, violation)
-    pad = jnp.full_like(v_x[:1], -jnp.inf)
-    before, after = jnp.concatenate([pad, v_x[:-1]]), jnp.concatenate([v_x[1:], pad])
-    return flatten((v_x >= before) & (v_x >= after), jnp.ones_like(v_u, bool))
+def _peaks(qp: StageQP, violation):
+    """Flat bool (n_w,): True for every input and for a state component or general row whose
+    violation is not smaller than at the neighbouring stages (its local maxima along the
+    horizon)."""
+
+    def along_horizon(v):
+        pad = jnp.full_like(v[:1], -jnp.inf)
+        return (v >= jnp.concatenate([pad, v[:-1]])) & (v >= jnp.concatenate([v[1:], pad]))
+
+    v = split_multipliers(qp, violation)
+    peaks = flatten(along_horizon(v.x), jnp.ones_like(v.u, bool))
+    return jnp.concatenate([peaks, along_horizon(v.c).ravel()]) if has_rows(qp) else peaks
 
 
 def _outside(bd: _Bounds, z):
-    """How far each component lies beyond its bounds (0 within them), (n,)."""
+    """How far each component of w (here z) lies beyond its bounds (0 within them), (n_w,)."""
     return jnp.maximum(jnp.maximum(jnp.where(bd.has_up, z - bd.upper0, 0.0),
                                    jnp.where(bd.has_lo, bd.lower0 - z, 0.0)), 0.0)
 
@@ -96,7 +104,7 @@ def _initial_sets(bd: _Bounds, y) -> _Sets:
     return _Sets(bd.has_up & (y > 0.0) & ~vio_up, bd.has_lo & (y < 0.0) & ~vio_lo, vio_up, vio_lo)
 
 
-def _next_sets(qp: BoxQP, bd: _Bounds, z, y, s: _Sets) -> _Sets:
+def _next_sets(qp: StageQP, bd: _Bounds, z, y, s: _Sets) -> _Sets:
     """The primal-dual active-set rule of the module docstring."""
     free = ~(s.act_up | s.act_lo | s.vio_up | s.vio_lo)
     enter_up = free & bd.has_up & (z > bd.upper0) & _peaks(qp, z - bd.upper0)
@@ -122,7 +130,7 @@ def _residual(bd: _Bounds, z, y, s: _Sets, grad_scale):
     return jnp.max(jnp.maximum(primal, dual / grad_scale))
 
 
-def _iterate(qp: BoxQP, bd: _Bounds, sigma, grad_scale, st: _State) -> _State:
+def _iterate(qp: StageQP, bd: _Bounds, sigma, grad_scale, st: _State) -> _State:
     """Solve the LQ problem of the current sets (one Riccati sweep pair), update the sets."""
     s = st.sets
     active = s.act_up | s.act_lo
@@ -130,26 +138,24 @@ def _iterate(qp: BoxQP, bd: _Bounds, sigma, grad_scale, st: _State) -> _State:
     weight = jnp.where(active, sigma, 0.0)
     violated = jnp.where(s.vio_up, bd.rho0, 0.0) - jnp.where(s.vio_lo, bd.rho0, 0.0)   # its y
     linear = jnp.where(active, st.y - sigma * bound, 0.0) + violated
-    w_x, w_u = unflatten(qp, weight)
-    l_x, l_u = unflatten(qp, linear)
-    eye_x = jnp.eye(qp.Q.shape[-1], dtype=qp.Q.dtype)
-    eye_u = jnp.eye(qp.R.shape[-1], dtype=qp.R.dtype)
-    x, u, costate = riccati.solve_lq(qp.Q + w_x[:, :, None] * eye_x, qp.q + l_x,
-                                     qp.R + w_u[:, :, None] * eye_u, qp.r + l_u,
+    Q_add, R_add = constraint_curvature(qp, weight)
+    l_x, l_u = unflatten(qp, constraint_adjoint(qp, linear))
+    x, u, costate = riccati.solve_lq(qp.Q + Q_add, qp.q + l_x, qp.R + R_add, qp.r + l_u,
                                      qp.S, qp.A, qp.B, qp.b, qp.x_init)
     z = flatten(x, u)
-    y = jnp.where(active, sigma * (z - bound) + st.y, 0.0) + violated
-    res = _residual(bd, z, y, s, grad_scale)
+    w = constraint_values(qp, z)
+    y = jnp.where(active, sigma * (w - bound) + st.y, 0.0) + violated
+    res = _residual(bd, w, y, s, grad_scale)
     res = jnp.where(jnp.isfinite(res), res, jnp.inf)
-    return _State(z, y, costate, _next_sets(qp, bd, z, y, s), st.iteration + 1, res)
+    return _State(z, y, costate, _next_sets(qp, bd, w, y, s), st.iteration + 1, res)
 
 
-def solve(qp: BoxQP, y_init: StageVectors | None = None, max_iter: int = 12, tol: float = 1e-10,
+def solve(qp: StageQP, y_init: StageVectors | None = None, max_iter: int = 12, tol: float = 1e-10,
           sigma_scale: float = 1e4) -> QPSolution:
     """Solve the QP to `tol` on the scaled KKT residual (as `interior_point` measures it), in
     at most `max_iter` iterations; `converged` says whether it did.
 
-    y_init: optional bound multipliers to start from (`QPSolution.multipliers` of a similar
+    y_init: optional inequality multipliers to start from (`QPSolution.multipliers` of a similar
     QP, e.g. the previous SQP iteration's); default zero. sigma_scale: the augmented-Lagrangian
     weight sigma relative to the largest diagonal entry of the Hessian.
     """
@@ -159,15 +165,15 @@ def solve(qp: BoxQP, y_init: StageVectors | None = None, max_iter: int = 12, tol
                             jnp.max(jnp.abs(jnp.diagonal(qp.R, axis1=-2, axis2=-1))))
     sigma = sigma_scale * jnp.maximum(curvature, 1.0)
     grad_scale = gradient_scale(qp)
-    n = bd.rho.shape[0]
-    y0 = (jnp.zeros((n,), qp.q.dtype) if y_init is None
-          else jnp.where(bd.has_lo | bd.has_up, flatten(*y_init), 0.0)).at[:nx].set(0.0)
-    z0 = jnp.zeros((n,), qp.q.dtype).at[:nx].set(qp.x_init)
+    n_w = bd.rho.shape[0]
+    y0 = (jnp.zeros((n_w,), qp.q.dtype) if y_init is None
+          else jnp.where(bd.has_lo | bd.has_up, flat_multipliers(qp, y_init), 0.0)).at[:nx].set(0.0)
+    z0 = jnp.zeros((qp.q.size + qp.r.size,), qp.q.dtype).at[:nx].set(qp.x_init)
     start = _State(z0, y0, jnp.zeros_like(qp.b), _initial_sets(bd, y0), jnp.array(0),
                    jnp.array(jnp.inf, qp.q.dtype))
     st = jax.lax.while_loop(lambda st: (st.iteration < max_iter) & (st.residual > tol),
                             lambda st: _iterate(qp, bd, sigma, grad_scale, st), start)
     x, u = unflatten(qp, st.z)
-    return QPSolution(x, u, st.costate, StageVectors(*unflatten(qp, st.y)),
-                      jnp.sum(jnp.where(jnp.isfinite(bd.rho), _outside(bd, st.z), 0.0)),
+    return QPSolution(x, u, st.costate, split_multipliers(qp, st.y),
+                      jnp.sum(jnp.where(jnp.isfinite(bd.rho), _outside(bd, constraint_values(qp, st.z)), 0.0)),
                       st.iteration, st.residual <= tol, st.residual)

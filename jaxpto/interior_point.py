@@ -1,10 +1,11 @@
-"""The box-constrained QP (`qp.BoxQP`) by a primal-dual interior point (Mehrotra
-predictor-corrector) on Riccati sweeps.
+"""The QP (`qp.StageQP`) by a primal-dual interior point (Mehrotra predictor-corrector) on
+Riccati sweeps.
 
-Each bound side has a slack s >= 0 and a multiplier lam >= 0 (soft sides also xi >= 0 with
-multiplier nu = rho - lam >= 0). Eliminating them leaves, per iteration, one LQ problem whose
-Hessian gains the diagonal sigma = 1 / (s/lam + xi/nu): one Riccati factorisation, two solves
-(predictor, corrector). It needs no warm start and converges on every QP here, in ten to
+Each inequality side (a bound, or a general row of G) has a slack s >= 0 and a multiplier
+lam >= 0 (soft sides also xi >= 0 with multiplier nu = rho - lam >= 0). Eliminating them
+leaves, per iteration, one LQ problem whose Hessian gains G' diag(sigma) G with
+sigma = 1 / (s/lam + xi/nu) (the diagonal on the boxes, C' sigma C on a stage's rows): one
+Riccati factorisation, two solves (predictor, corrector). It needs no warm start and converges on every QP here, in ten to
 fifteen iterations; `qp_step` uses it alone or as the fallback of the active-set method.
 """
 
@@ -16,15 +17,16 @@ import jax
 import jax.numpy as jnp
 
 from . import riccati
-from .qp import (BoxQP, QPSolution, StageVectors, bounds, dual_residual, dynamics_residual, flatten,
-                 gradient_scale, unflatten)
+from .qp import (QPSolution, StageQP, bounds, constraint_adjoint, constraint_curvature, constraint_values,
+                 dual_residual, dynamics_residual, flatten, gradient_scale, split_multipliers, unflatten)
 
 
 class _Sides(NamedTuple):
-    """The bounds as the method uses them: bound (2, n) lower and upper sides, sign (2, 1) of
-    each side's constraint g = sign (z - bound) >= 0, has (2, n) a side exists, soft (n,) and
-    has_soft (2, n) it is soft, rho (n,) its penalty (1 where hard), bound0 (2, n) the bound (0
-    where none), fixed_x0 (n,) the components of x_0, grad_scale, n_compl (number of sides)."""
+    """The inequalities as the method uses them, over w = G z: bound (2, n_w) lower and upper
+    sides, sign (2, 1) of each side's constraint g = sign (w - bound) >= 0, has (2, n_w) a side
+    exists, soft (n_w,) and has_soft (2, n_w) it is soft, rho (n_w,) its penalty (1 where
+    hard), bound0 (2, n_w) the bound (0 where none), fixed_x0 (n,) the components of x_0 in
+    z, grad_scale, n_compl (number of sides)."""
 
     bound: jax.Array
     sign: jax.Array
@@ -39,8 +41,8 @@ class _Sides(NamedTuple):
 
 
 class _State(NamedTuple):
-    """An iterate, with s, lam, xi (2, n) over the flat primal, and its residuals (r_d, r_dyn,
-    r_x0, mu), which the next iteration reuses."""
+    """An iterate, with s, lam, xi (2, n_w) over the inequalities, and its residuals (r_d,
+    r_dyn, r_x0, mu), which the next iteration reuses."""
 
     z: jax.Array          # (n,) primal [x.ravel(), u.ravel()]
     costate: jax.Array    # (N, nx)
@@ -56,7 +58,7 @@ class _State(NamedTuple):
     mu: jax.Array         # mean complementarity
 
 
-def _sides(qp: BoxQP) -> _Sides:
+def _sides(qp: StageQP) -> _Sides:
     lower, upper, penalty = bounds(qp)
     bound = jnp.stack([lower, upper])
     has = jnp.isfinite(bound)
@@ -64,7 +66,7 @@ def _sides(qp: BoxQP) -> _Sides:
     nx = qp.q.shape[-1]
     return _Sides(bound, jnp.array([[1.0], [-1.0]], bound.dtype), has, soft, has & soft,
                   jnp.where(soft, penalty, 1.0), jnp.where(has, bound, 0.0),
-                  jnp.zeros_like(penalty, bool).at[:nx].set(True), gradient_scale(qp),
+                  jnp.zeros(qp.q.size + qp.r.size, bool).at[:nx].set(True), gradient_scale(qp),
                   jnp.maximum(jnp.sum(has), 1))
 
 
@@ -77,44 +79,47 @@ def _complementarity(sd: _Sides, s, lam, xi):
     return jnp.sum(c[0] + c[1]) / sd.n_compl
 
 
-def _with_residuals(qp: BoxQP, sd: _Sides, st: _State) -> _State:
+def _primal_residual(qp: StageQP, sd: _Sides, st: _State):
+    """sign (G z - bound) + xi - s over the inequality sides (2, n_w), 0 where none."""
+    return jnp.where(sd.has, sd.sign * (constraint_values(qp, st.z) - sd.bound0) + st.xi - st.s, 0.0)
+
+
+def _with_residuals(qp: StageQP, sd: _Sides, st: _State) -> _State:
     """st with its residuals, of which the scaled KKT residual decides termination."""
     r_d = dual_residual(qp, st.z, st.costate, st.lam)
     r_dyn, r_x0 = dynamics_residual(qp, st.z)
     mu = _complementarity(sd, st.s, st.lam, st.xi)
-    r_p = jnp.where(sd.has, sd.sign * (st.z - sd.bound0) + st.xi - st.s, 0.0)
+    r_p = _primal_residual(qp, sd, st)
     # max(primal, dual / grad_scale, mu / grad_scale), with r_x0 and r_dyn laid out like z
     dyn = jnp.pad(jnp.concatenate([r_x0, r_dyn.ravel()]), (0, r_d.size - r_dyn.size - r_x0.size))
-    err = jnp.maximum(jnp.maximum(jnp.abs(r_p[0]), jnp.abs(r_p[1])),
-                      jnp.maximum(jnp.abs(dyn), jnp.abs(jnp.where(sd.fixed_x0, 0.0, r_d)) / sd.grad_scale))
-    residual = jnp.maximum(jnp.max(err), mu / sd.grad_scale)
+    primal = jnp.max(jnp.maximum(jnp.abs(r_p[0]), jnp.abs(r_p[1])))
+    dual = jnp.max(jnp.maximum(jnp.abs(dyn), jnp.abs(jnp.where(sd.fixed_x0, 0.0, r_d)) / sd.grad_scale))
+    residual = jnp.maximum(jnp.maximum(primal, dual), mu / sd.grad_scale)
     return st._replace(residual=residual, r_d=r_d, r_dyn=r_dyn, r_x0=r_x0, mu=mu)
 
 
-def _iterate(qp: BoxQP, sd: _Sides, st: _State) -> _State:
+def _iterate(qp: StageQP, sd: _Sides, st: _State) -> _State:
     """One predictor-corrector iteration; a step that turns non-finite or, at the round-off
     floor, starts to diverge is not taken and stops the method."""
     has, has_soft, sign = sd.has, sd.has_soft, sd.sign
     nu = sd.rho - st.lam
-    r_p = jnp.where(has, sign * (st.z - sd.bound0) + st.xi - st.s, 0.0)
+    r_p = _primal_residual(qp, sd, st)
     # the divisions of the iteration: reciprocals of s, lam, xi, nu (1 where unused)
     used = jnp.stack([has, has, has_soft, has_soft])
     inv = 1.0 / jnp.where(used, jnp.stack([st.s, st.lam, st.xi, nu]), 1.0)
     sigma = jnp.where(has, 1.0 / (st.s * inv[1] + jnp.where(sd.soft, st.xi * inv[3], 0.0)), 0.0)
-    sigma_x, sigma_u = unflatten(qp, sigma[0] + sigma[1])
-    eye_x = jnp.eye(qp.Q.shape[-1], dtype=qp.Q.dtype)
-    eye_u = jnp.eye(qp.R.shape[-1], dtype=qp.R.dtype)
-    fac = riccati.factorize(qp.Q + sigma_x[:, :, None] * eye_x, qp.R + sigma_u[:, :, None] * eye_u,
-                            qp.S, qp.A, qp.B)
+    Q_add, R_add = constraint_curvature(qp, sigma[0] + sigma[1])
+    fac = riccati.factorize(qp.Q + Q_add, qp.R + R_add, qp.S, qp.A, qp.B)
 
     def newton(r_s, r_xi):
         """Newton step (dz, dcostate, ds, dlam, dxi) for the complementarity residuals r_s of
         s lam and r_xi of xi nu; s, xi and the multipliers eliminated."""
         e = jnp.where(has, -r_p - r_s * inv[1] + r_xi * inv[3], 0.0)
-        lin_x, lin_u = unflatten(qp, st.r_d - sigma[0] * e[0] + sigma[1] * e[1])
+        side = constraint_adjoint(qp, sigma * e)
+        lin_x, lin_u = unflatten(qp, st.r_d - side[0] + side[1])
         dx, du, dcostate = riccati.solve(fac, lin_x, lin_u, qp.A, qp.B, st.r_dyn, st.r_x0)
         dz = flatten(dx, du)
-        dlam = jnp.where(has, sigma * (e - sign * dz), 0.0)
+        dlam = jnp.where(has, sigma * (e - sign * constraint_values(qp, dz)), 0.0)
         ds = jnp.where(has, -(r_s + st.s * dlam) * inv[1], 0.0)
         dxi = jnp.where(has_soft, (st.xi * dlam - r_xi) * inv[3], 0.0)
         return dz, dcostate, ds, dlam, dxi
@@ -147,7 +152,7 @@ def _iterate(qp: BoxQP, sd: _Sides, st: _State) -> _State:
         iteration=new.iteration, stalled=True, r_d=new.r_d, r_dyn=new.r_dyn, r_x0=new.r_x0, mu=new.mu))
 
 
-def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, active=True,
+def solve(qp: StageQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, active=True,
           active_set_multipliers: bool = False) -> QPSolution:
     """Solve the QP to tolerance `tol` on the scaled KKT residual, in at most `max_iter`
     iterations. z_init: optional flat initial primal (default zero). active: a traced bool;
@@ -161,7 +166,7 @@ def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, active
     sd = _sides(qp)
     nx = qp.q.shape[-1]
     z0 = (jnp.zeros(qp.q.size + qp.r.size, qp.q.dtype) if z_init is None else z_init).at[:nx].set(qp.x_init)
-    g0 = sd.sign * (z0 - sd.bound0)
+    g0 = sd.sign * (constraint_values(qp, z0) - sd.bound0)
     has, has_soft = sd.has, sd.has_soft
     state = _with_residuals(qp, sd, _State(
         z0, jnp.zeros_like(qp.b), s=jnp.where(has, jnp.maximum(g0, 1.0), 1.0),
@@ -175,8 +180,8 @@ def solve(qp: BoxQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, active
     x, u = unflatten(qp, state.z)
     lam = jnp.where(has, state.lam, 0.0)
     if active_set_multipliers:
-        near = 1e-6 * (1.0 + jnp.maximum(jnp.abs(sd.bound0[0]), jnp.abs(sd.bound0[1])))    # (n,)
-        lam = jnp.where(sd.sign * (state.z - sd.bound0) <= near, lam, 0.0)
-    return QPSolution(x, u, state.costate, StageVectors(*unflatten(qp, lam[1] - lam[0])),
+        near = 1e-6 * (1.0 + jnp.maximum(jnp.abs(sd.bound0[0]), jnp.abs(sd.bound0[1])))    # (n_w,)
+        lam = jnp.where(sd.sign * (constraint_values(qp, state.z) - sd.bound0) <= near, lam, 0.0)
+    return QPSolution(x, u, state.costate, split_multipliers(qp, lam[1] - lam[0]),
                       jnp.sum(jnp.where(has_soft, state.xi, 0.0)), state.iteration,
                       state.residual <= tol, state.residual)

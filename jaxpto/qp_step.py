@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from . import active_set, interior_point
 from .batching import when_any
 from .config import SolverOptions
-from .qp import BoxQP, QPSolution, StageVectors
+from .qp import StageQP, QPSolution, StageVectors
 
 QP_SOLVED, QP_SOLVED_BY_FALLBACK, QP_NOT_SOLVED = 0, 1, 2
 QP_STATUS_NAMES = ("solved", "solved by fallback", "not solved")
@@ -36,7 +36,7 @@ class QPStep(NamedTuple):
         return self.status != QP_NOT_SOLVED
 
 
-def qp_step(qp: BoxQP, warm_start: StageVectors | None, opts: SolverOptions) -> QPStep:
+def qp_step(qp: StageQP, warm_start: StageVectors | None, opts: SolverOptions) -> QPStep:
     """Solve the QP by `opts.qp_solver`, then by `opts.qp_fallback` where that failed.
     warm_start: bound multipliers of a similar QP (used by the active-set method)."""
     if opts.qp_solver == "interior_point":

@@ -31,7 +31,7 @@ from .costs import OCPParams, QuadraticModel, objective, quadratic_model
 from .line_search import MeritTerms, backtrack, merit
 from .model import NU, NX, input_bounds, rk4_step, state_bounds
 from .precision import require_float64
-from .qp import BoxQP, StageVectors, gradient_scale, zero_multipliers
+from .qp import StageQP, StageVectors, gradient_scale, zero_multipliers
 from .qp_step import qp_step
 
 CONVERGED, MAX_ITER, FAILED, INFEASIBLE = 0, 1, 2, 3
@@ -103,7 +103,7 @@ def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: _Bounds) -> M
 
 
 def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
-              bd: _Bounds) -> tuple[QuadraticModel, BoxQP]:
+              bd: _Bounds) -> tuple[QuadraticModel, StageQP]:
     """The GGN model of J at (xs, us) and the QP in (dX, dU): linearised RK4 dynamics (forward
     mode), the bounds shifted to the point, state bounds soft with `opts.bound_penalty`."""
     model = quadratic_model(xs, us, params, cfg)
@@ -111,14 +111,14 @@ def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions
     jac = jax.vmap(jax.jacfwd(lambda x, u: (rk4_step(x, u, cfg.dt),) * 2, argnums=(0, 1), has_aux=True))
     (A, B), F = jac(xs[:-1], us)
     N = us.shape[0]
-    sub = BoxQP(Q=model.Hx, q=model.gx, R=model.Hu, r=model.gu, S=jnp.zeros((N, NU, NX)),
+    sub = StageQP(Q=model.Hx, q=model.gx, R=model.Hu, r=model.gu, S=jnp.zeros((N, NU, NX)),
                 A=A, B=B, b=F - xs[1:], x_init=params.x0 - xs[0],
                 x_lower=bd.x_lo - xs, x_upper=bd.x_hi - xs, x_penalty=jnp.full(xs.shape, opts.bound_penalty),
                 u_lower=bd.u_lo - us, u_upper=bd.u_hi - us, u_penalty=jnp.full(us.shape, jnp.inf))
     return model, sub
 
 
-def stationarity(model: QuadraticModel, sub: BoxQP, dx, du):
+def stationarity(model: QuadraticModel, sub: StageQP, dx, du):
     """Scaled Lagrangian gradient at the linearisation point: at the QP solution (dx, du) it
     equals -H dz, measured as ||H dz||_inf / (1 + ||grad J||_inf)."""
     H_dz = jnp.concatenate([jnp.einsum("kij,kj->ki", model.Hx, dx).ravel(),
@@ -207,6 +207,6 @@ def shift(xs, us, dt: float):
 
 
 def shift_multipliers(multipliers: StageVectors) -> StageVectors:
-    """The bound multipliers shifted like the plan (`shift`): each stage gets the next one's,
-    the last is repeated. x (..., N+1, 5), u (..., N, 2) -> same shapes."""
-    return StageVectors(_shift_stages(multipliers.x), _shift_stages(multipliers.u))
+    """The inequality multipliers shifted like the plan (`shift`): each stage gets the next
+    one's, the last is repeated. x (..., N+1, 5), u (..., N, 2), c (..., N+1, nc) -> same shapes."""
+    return jax.tree.map(_shift_stages, multipliers)

@@ -2,7 +2,6 @@
 evaluation at scale on random scenarios.
 
     scenario.py          Scenario pytree, the paper's scenario, JSON in/out
-    geometry.py          vehicle footprints and their overlap (separating axes)
     traffic.py           IDM motion of the surrounding vehicles
     behaviour.py         SV modes beyond the paper: braking, speed changes, lane changes, cut-ins
     random_scenarios.py  seeded random congested scenarios with those modes

@@ -19,11 +19,10 @@ import numpy as np
 
 from jaxpto.config import PlannerConfig
 from jaxpto.costs import barrier
+from jaxpto.geometry import footprints_overlap
 from jaxpto.perception import perceive
 from jaxpto.planner import Plan
 from jaxpto.precision import in_float64
-
-from .geometry import footprints_overlap
 
 METRIC_NAMES = ("e_mean", "e_max", "S_min", "d_min", "collisions", "P_safe", "A_mean", "T_solve_ms",
                 "L_long", "P_LC", "contacts", "ev_at_fault", "no_safe")

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxpto.geometry import footprint_corners
 from jaxpto.planner import Plan
 from jaxpto.road import lane_index
 
 from .closed_loop import EpisodeLog
-from .geometry import footprint_corners
 from .metrics import perceived_indices
 
 EV_COLOR = "#e62828"

@@ -18,11 +18,11 @@ import dataclasses
 import jax
 import jax.numpy as jnp
 
+from jaxpto.geometry import LENGTH
 from jaxpto.precision import in_float64
 from jaxpto.road import LANES
 
 from .behaviour import Behaviour
-from .geometry import LENGTH
 from .scenario import DT, Scenario
 from .traffic import IDMParams
 

@@ -38,12 +38,12 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from jaxpto.geometry import footprint_corners
 from jaxpto.model import predict_svs
 from jaxpto.planner import Plan
 from jaxpto.road import lane_index
 
 from .closed_loop import EpisodeLog
-from .geometry import footprint_corners
 from .metrics import barrier_now, perceived_indices
 
 TIMELINE = "sim_time"

@@ -35,10 +35,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpto.geometry import footprints_overlap, sv_overlap_matrix
 from jaxpto.precision import float64
 
 from .behaviour import Behaviour
-from .geometry import footprints_overlap, sv_overlap_matrix
 
 DT = 0.1                                         # s, the simulator's step (SPEC §7)
 _ARRAY_FIELDS = ("ego", "svs", "sv_v_des")

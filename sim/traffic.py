@@ -19,9 +19,8 @@ import dataclasses
 
 import jax.numpy as jnp
 
+from jaxpto.geometry import LENGTH
 from jaxpto.validation import check_nonnegative, check_positive
-
-from .geometry import LENGTH
 
 
 @dataclasses.dataclass(frozen=True)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from jaxpto import active_set, interior_point
-from random_qps import ipopt_qp, kkt_residuals, random_qp
+from random_qps import ipopt_qp, kkt_residuals, objective, random_qp
 
 solve = jax.jit(active_set.solve, static_argnames=("max_iter", "tol"))
 # the interior point's solution, with the multipliers of the active sides: a warm start
@@ -70,3 +70,19 @@ def test_a_capped_cold_start_reports_not_converged():
     sol = solve(random_qp(2), None, max_iter=2, tol=1e-10)
     assert not bool(sol.converged) and int(sol.iterations) == 2
     assert np.all(np.isfinite(sol.x)) and np.isfinite(float(sol.residual))
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+def test_general_rows_warm_started_meet_kkt_and_ipopt(seed):
+    """With general rows beside the bounds, warm-started from a similar QP's multipliers
+    (rows included): the rows' augmented-Lagrangian terms (sigma c c') hold the active ones."""
+    first = random_qp(seed, rows=2)
+    start = exact(first)
+    qp = perturbed(first, seed)
+    sol = solve(qp, start.multipliers, max_iter=20, tol=1e-10)
+    assert bool(sol.converged) and int(sol.iterations) <= 8
+    stationarity, violation, complementarity, lam_min = kkt_residuals(qp, sol)
+    assert stationarity < 1e-7 and violation < 1e-9 and complementarity < 1e-8 and lam_min >= 0
+    x_ref, u_ref = ipopt_qp(qp)
+    assert objective(qp, sol.x, sol.u) == pytest.approx(objective(qp, x_ref, u_ref), rel=1e-7, abs=1e-5)
+    np.testing.assert_allclose(sol.x, x_ref, atol=1e-4)

@@ -12,7 +12,7 @@ import jaxpto
 import sim
 from sim import behaviour, traffic
 from sim.behaviour import Behaviour, BehaviourParams, TrafficState
-from sim.geometry import sv_overlap_matrix
+from jaxpto.geometry import sv_overlap_matrix
 from sim.random_scenarios import SETTINGS, random_scenarios
 
 DT = 0.1

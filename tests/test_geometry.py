@@ -10,7 +10,7 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from sim.geometry import footprint_corners, footprints_overlap, sv_overlap_matrix, sv_overlaps
+from jaxpto.geometry import footprint_corners, footprints_overlap, sv_overlap_matrix, sv_overlaps
 
 overlap_one = jax.jit(lambda ego, sv: footprints_overlap(ego, sv[None])[0])
 

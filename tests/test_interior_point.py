@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from jaxpto import interior_point
-from random_qps import ipopt_qp, kkt_residuals, random_qp
+from random_qps import ipopt_qp, kkt_residuals, objective, random_qp
 
 solve_qp = jax.jit(interior_point.solve, static_argnames=("max_iter", "tol"))
 
@@ -51,3 +51,29 @@ def test_infeasible_hard_problem_becomes_feasible_when_soft():
     lo, hi = np.asarray(qp.x_lower)[1:], np.asarray(qp.x_upper)[1:]
     ref_violation = np.sum(np.maximum(lo - x_ref[1:], 0.0) + np.maximum(x_ref[1:] - hi, 0.0))
     assert ref_violation > 1.0 and float(sol.violation) == pytest.approx(ref_violation, rel=1e-6)
+
+
+@pytest.mark.parametrize("seed", [0, 2, 3])
+def test_general_rows_kkt_and_ipopt(seed):
+    """Two random general rows per stage (c_lower <= C_k x_k, as HPIPM's stage constraints)
+    beside the bounds: the KKT conditions hold with the rows' multipliers (C' lam in the
+    stationarity), and the optimum is IPOPT's (these problems are degenerate enough that x
+    is pinned to ~1e-5 only, the objective to ~1e-8 relative)."""
+    qp = random_qp(seed, rows=2)
+    sol = solve_qp(qp, max_iter=80, tol=1e-10)
+    assert bool(sol.converged)
+    stationarity, violation, complementarity, lam_min = kkt_residuals(qp, sol)
+    assert stationarity < 1e-8 and violation < 1e-9 and complementarity < 1e-7 and lam_min >= 0
+    assert int(np.sum(np.abs(np.asarray(sol.multipliers.c)) > 1e-6)) >= 2     # the rows matter
+    x_ref, u_ref = ipopt_qp(qp)
+    assert objective(qp, sol.x, sol.u) == pytest.approx(objective(qp, x_ref, u_ref), rel=1e-7, abs=1e-5)
+    np.testing.assert_allclose(sol.x, x_ref, atol=1e-4)
+
+
+def test_soft_general_rows_match_explicit_slack_formulation():
+    qp = random_qp(3, rows=2, soft_rows=True)._replace(x_init=jnp.array([0.0, 0.9, 0.0, -0.9, 0.0]))
+    sol = solve_qp(qp, max_iter=80, tol=1e-10)
+    assert bool(sol.converged)
+    x_ref, u_ref = ipopt_qp(qp)
+    np.testing.assert_allclose(sol.x, x_ref, atol=1e-4)
+    np.testing.assert_allclose(sol.u, u_ref, atol=1e-4)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from sim.behaviour import LANES, Behaviour
-from sim.geometry import LENGTH
+from jaxpto.geometry import LENGTH
 from sim.random_scenarios import SETTINGS, TrafficSettings, random_scenarios, scenario_at
 
 
