@@ -111,8 +111,8 @@ def kkt_residuals(qp, sol):
         c = np.einsum("kri,ki->kr", P["C"], x)[1:]
         violation = max(violation, np.max(P["c_lower"][1:] - c))
         lam_rows = -lam_c[1:]                                      # lower sides: lam_lower = -y
-        bounded = np.isfinite(P["c_lower"][1:])
-        complementarity = max(complementarity, np.max(np.where(bounded, lam_rows * (c - P["c_lower"][1:]), 0.0)))
+        gap = np.where(np.isfinite(P["c_lower"][1:]), c - P["c_lower"][1:], 0.0)
+        complementarity = max(complementarity, np.max(lam_rows * gap))
         lam_min = min(lam_min, lam_rows.min())
     return stationarity, violation, complementarity, lam_min
 
