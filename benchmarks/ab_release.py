@@ -55,9 +55,16 @@ def import_revision(revision: str):
     return importlib.import_module("jaxpto_prev"), importlib.import_module("sim_prev")
 
 
+def paper_formulation(jaxpto_module):
+    """The paper's formulation with lambda = 5e5: `PlannerConfig.reproduction()`, which a
+    release before the safe formulation called `PlannerConfig()`."""
+    config = jaxpto_module.PlannerConfig
+    return config.reproduction() if hasattr(config, "reproduction") else config()
+
+
 def step_times(jaxpto_module, name: str, ego, svs) -> np.ndarray:
     """Wall time (s) of each planning step on the recorded problems, after a compiling call."""
-    planner = jaxpto_module.Planner(jaxpto_module.PlannerConfig(), name)
+    planner = jaxpto_module.Planner(paper_formulation(jaxpto_module), name)
     memory = planner.init(ego[0])
     jax.block_until_ready(planner.step(memory, ego[0], svs[0]))
     times = np.empty(len(ego))
@@ -70,7 +77,7 @@ def step_times(jaxpto_module, name: str, ego, svs) -> np.ndarray:
 
 
 def episode_time(jaxpto_module, sim_module, name: str) -> float:
-    planner = jaxpto_module.Planner(jaxpto_module.PlannerConfig(), name)
+    planner = jaxpto_module.Planner(paper_formulation(jaxpto_module), name)
     return sim_module.run_episode(sim_module.paper_scenario(), planner, time_steps=False).episode_wall_s
 
 
@@ -81,7 +88,7 @@ def main(argv=None):
     parser.add_argument("--blocks", type=int, default=10, help="alternating blocks of each measurement")
     args = parser.parse_args(argv)
     jaxpto_prev, sim_prev = import_revision(args.against)
-    log = sim.run_episode(sim.paper_scenario(), jaxpto.Planner(jaxpto.PlannerConfig(), args.planner),
+    log = sim.run_episode(sim.paper_scenario(), jaxpto.Planner(paper_formulation(jaxpto), args.planner),
                           time_steps=False)
     ego, svs = log.ego[:-1], log.svs[:-1]
     versions = {"this checkout": (jaxpto, sim), args.against: (jaxpto_prev, sim_prev)}

@@ -102,7 +102,7 @@ def main(argv=None):
     parser.add_argument("--sizes", default="1,3,6,64,256,1024")
     parser.add_argument("--adam-steps", type=int, default=300)
     args = parser.parse_args(argv)
-    cfg = jaxpto.PlannerConfig()
+    cfg = jaxpto.PlannerConfig.reproduction()
     sizes = [int(s) for s in args.sizes.split(",")]
     print(f"JAX {jax.__version__} on {jax.devices()[0]}, N = {cfg.horizon}\n")
     print("| method | B | median ms | per candidate ms | vs B=1 | compile s | gap to converged |")

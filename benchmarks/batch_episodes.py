@@ -28,7 +28,7 @@ def measure(args) -> None:
     from sim.batch import run_batch
     from sim.random_scenarios import SETTINGS, random_scenarios
 
-    planner = jaxpto.Planner(jaxpto.PlannerConfig(), args.planner)
+    planner = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), args.planner)
     D = jax.device_count()
     for per_device in (int(c) for c in args.chunks.split(",")):
         C = per_device * D

@@ -54,7 +54,7 @@ def main(argv=None):
         means = {mode: [] for mode in MODES}
         for label, scenario in scenarios(args.perturbed):
             for mode, options in MODES.items():
-                log = sim.run_episode(scenario, jaxpto.Planner(jaxpto.PlannerConfig(), name, options=options),
+                log = sim.run_episode(scenario, jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), name, options=options),
                                       time_steps=False)
                 m = sim.episode_metrics(log)
                 means[mode].append([m[c] for c in COLUMNS])

@@ -30,7 +30,7 @@ def main(argv=None):
     print("| planner | compile s | episode wall s (median) | per step ms | T_solve median ms | T_solve p90 ms |")
     print("|---|---|---|---|---|---|")
     for name in args.planners.split(","):
-        planner = jaxpto.Planner(jaxpto.PlannerConfig(), name)
+        planner = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), name)
         log = sim.run_episode(scenario, planner)
         walls = [log.episode_wall_s]
         for _ in range(args.repeats - 1):

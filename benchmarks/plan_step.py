@@ -10,9 +10,11 @@ car would call it at 10 Hz) in several modes:
     converged   SolverOptions(): SQP to full convergence
     cold        the default mode, memory reset before every step (no warm start)
 
-and the same problems are solved by CasADi + IPOPT (exact Hessian, MUMPS), one candidate
-after another, each warm-started from its own previous solution shifted by one step.
-Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6]
+all with the paper's formulation (`PlannerConfig.reproduction()`), then the default mode of
+the safe formulation (`PlannerConfig()`, row "safe", with its ratio to the paper's default
+mode), and the same problems are solved by CasADi + IPOPT (exact Hessian, MUMPS), one
+candidate after another, each warm-started from its own previous solution shifted by one step.
+Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6] [--no-ipopt]
 (needs the `test` extra for casadi).
 """
 
@@ -46,7 +48,7 @@ MODES = {
 def record_problems(n_steps: int):
     """(ego (K, 5), svs (K, n, 4)) at every step of a PTO6 closed-loop episode."""
     scenario = sim.paper_scenario()
-    log = sim.run_episode(scenario, jaxpto.Planner(jaxpto.PlannerConfig(), "pto6"), time_steps=False)
+    log = sim.run_episode(scenario, jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto6"), time_steps=False)
     return log.ego[:-1][:n_steps], log.svs[:-1][:n_steps]
 
 
@@ -98,8 +100,9 @@ def main(argv=None):
     parser.add_argument("--steps", type=int, default=200, help="planning problems in the sequence")
     parser.add_argument("--planners", default="pto1,pto3,pto6")
     parser.add_argument("--ipopt-tol", type=float, default=1e-8)
+    parser.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT rows (and ratios)")
     args = parser.parse_args(argv)
-    cfg = jaxpto.PlannerConfig()
+    cfg = jaxpto.PlannerConfig.reproduction()
     ego, svs = record_problems(args.steps)
     print(f"{len(ego)} planning problems from the paper's scenario; JAX {jax.__version__} on "
           f"{jax.devices()[0]}; IPOPT tol {args.ipopt_tol:g}, warm-started from its shifted solution\n")
@@ -107,15 +110,23 @@ def main(argv=None):
     print("|---|---|---|---|---|---|")
     for name in args.planners.split(","):
         reference = jaxpto.Planner(cfg, name)
-        ipopt_times, failures = time_ipopt(reference.targets, ego, svs, cfg, args.ipopt_tol)
-        ipopt_median = np.median(ipopt_times) * 1e3
+        ipopt_median = None
+        if not args.no_ipopt:
+            ipopt_times, failures = time_ipopt(reference.targets, ego, svs, cfg, args.ipopt_tol)
+            ipopt_median = np.median(ipopt_times) * 1e3
+        medians = {}
         for mode, options in MODES.items():
             times, compile_s = time_planner(jaxpto.Planner(cfg, name, options=options), ego, svs)
+            medians[mode] = np.median(times)
             print(row(name, mode, times, compile_s, ipopt_median), flush=True)
         times, _ = time_planner(reference, ego, svs, cold=True)
         print(row(name, "cold", times, None, ipopt_median))
-        print(row(name, f"IPOPT x{len(reference.targets)}", ipopt_times) + f" ({failures} failed solves)",
-              flush=True)
+        times, compile_s = time_planner(jaxpto.Planner(jaxpto.PlannerConfig(), name), ego, svs)
+        print(row(name, "safe", times, compile_s, ipopt_median)
+              + f" safe / paper default: {np.median(times) / medians['default']:.2f}x", flush=True)
+        if not args.no_ipopt:
+            print(row(name, f"IPOPT x{len(reference.targets)}", ipopt_times) + f" ({failures} failed solves)",
+                  flush=True)
 
 
 if __name__ == "__main__":

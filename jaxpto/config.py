@@ -1,8 +1,12 @@
 """Planner configuration: every parameter of SPEC §2-§6 as a frozen, hashable dataclass.
 
-`PlannerConfig()` is the `default` preset (safety weight lambda = 5e5, which reproduces the
-paper's behaviour); `PlannerConfig.paper()` holds every value as printed in the paper
-(lambda = 5, with which the safety term is negligible, SPEC §9.1). Being frozen and hashable,
+`PlannerConfig()` is the `default` preset: the safe formulation (`safety="safe"`, beyond the
+paper: lane-aware perception, footprint separation with responsibility margins as
+constraints, a fail-safe; README "The safe formulation") with the paper's costs and the
+safety weight lambda = 5e5. `PlannerConfig.reproduction()` is the paper's formulation
+(`safety="paper"`, SPEC §4) with lambda = 5e5, which reproduces the paper's behaviour (Table
+II); `PlannerConfig.paper()` holds every value as printed in the paper (lambda = 5, with
+which the safety term is negligible, SPEC §9.1). Being frozen and hashable,
 a config is a static argument of the jitted solver: two configs that compare equal share one
 compiled program.
 
@@ -19,7 +23,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from .road import LANES
-from .validation import as_floats, check_nonnegative, check_positive
+from .validation import as_floats, check_nonnegative, check_positive, is_number
 
 
 class Ellipse(NamedTuple):
@@ -69,11 +73,25 @@ class PlannerConfig:
     eval_weights: tuple[float, float, float, float] = (2500.0, 150.0, 100.0, 100.0)
     n_c: int = 10
     eval_gamma: float = 40.0
+    # the formulation: "safe" (beyond the paper, the default) or "paper" (SPEC §4)
+    safety: str = "safe"
+    # the safe formulation (README "The safe formulation")
+    a_emergency: float = -6.0         # the fail-safe's braking, m/s^2 (nominal plans keep a_min)
+    rss_braking: float = 6.0          # braking every vehicle can do, in the responsibility gap, m/s^2
+    rss_reaction: float = 0.1         # reaction time in the responsibility gap, s
+    separation_margin: float = 0.25   # clearance kept beyond the footprints, m
 
     @classmethod
     def paper(cls, **overrides) -> "PlannerConfig":
-        """Every value as printed in the paper (lambda = 5); `overrides` as in the constructor."""
-        return cls(**{"safety_lambda": 5.0, **overrides})
+        """Every value as printed in the paper (the paper's formulation, lambda = 5);
+        `overrides` as in the constructor."""
+        return cls(**{"safety_lambda": 5.0, "safety": "paper", **overrides})
+
+    @classmethod
+    def reproduction(cls, **overrides) -> "PlannerConfig":
+        """The paper's formulation with lambda = 5e5: the reproduction of its Table II
+        (SPEC §9.1); `overrides` as in the constructor."""
+        return cls(**{"safety": "paper", **overrides})
 
     def __post_init__(self) -> None:
         for name in ("horizon", "n_perceived", "n_c"):
@@ -104,6 +122,14 @@ class PlannerConfig:
             # H = 2 / (eta + h) must stay positive and finite for every h >= -1
             raise ValueError(f"safety_eta must be >= 1 (H has a pole at h = -eta, and h >= -1), "
                              f"got {self.safety_eta!r}")
+        if self.safety not in ("safe", "paper"):
+            raise ValueError(f"safety must be 'safe' or 'paper', got {self.safety!r}")
+        for name in ("rss_braking",):
+            check_positive(name, getattr(self, name))
+        for name in ("rss_reaction", "separation_margin"):
+            check_nonnegative(name, getattr(self, name))
+        if not (is_number(self.a_emergency) and self.a_emergency <= self.a_min):
+            raise ValueError(f"a_emergency must be a number <= a_min = {self.a_min}, got {self.a_emergency!r}")
         if not self.v_min <= self.v_goal <= self.v_max:
             raise ValueError(f"v_goal must lie in [v_min, v_max] = [{self.v_min}, {self.v_max}], got {self.v_goal!r}")
         lanes = as_floats("lanes", self.lanes)
@@ -143,6 +169,8 @@ class SolverOptions:
     ls_steps       number of backtracking step sizes tried (1, 1/2, ... 1/2^(ls_steps-1)).
     bound_penalty  L1 penalty on state-bound violations (exact penalty: with it the plan
                    stays finite and meaningful when the EV starts outside its bounds).
+    separation_penalty  L1 penalty on violations of the safe formulation's separation
+                   constraints (exact above their multipliers).
     """
 
     max_iter: int = 200
@@ -155,6 +183,7 @@ class SolverOptions:
     qp_tol: float = 1e-9
     ls_steps: int = 12
     bound_penalty: float = 1e9
+    separation_penalty: float = 1e8
 
     @classmethod
     def real_time(cls, iterations: int = 1, **overrides) -> "SolverOptions":
@@ -170,5 +199,5 @@ class SolverOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be an int >= 1, got {value!r}")
-        for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty"):
+        for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty", "separation_penalty"):
             check_positive(name, getattr(self, name))

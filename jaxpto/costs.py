@@ -10,7 +10,7 @@ block is max(psi''(h), 0) grad h grad h' (the psi'(h) hess h part is dropped).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,7 +25,9 @@ class OCPParams(NamedTuple):
     """The data of one candidate's OCP.
 
     x0 (5,) initial state; svs (N+1, M, 4) predicted perceived SVs per step;
-    mask (M,) bool, which SVs are real; y_goal (), v_ref () the candidate's target.
+    mask (M,) bool, which SVs are real; y_goal (), v_ref () the candidate's target;
+    separation: the SVs of the separation constraints (`jaxpto.separation.Separation`), or
+    None for an OCP without them (the paper's formulation).
     """
 
     x0: jax.Array
@@ -33,6 +35,7 @@ class OCPParams(NamedTuple):
     mask: jax.Array
     y_goal: jax.Array
     v_ref: jax.Array
+    separation: Any = None
 
 
 def barrier(position, svs, ellipse: Ellipse):

@@ -1,6 +1,7 @@
 """The SQP's search: how far to go along a QP step, by backtracking on an exact-penalty merit.
 
     phi(X, U) = J + mu * sum |defects| + rho * sum (state-bound violations)
+                  [+ rho_sep * sum (separation violations), the safe formulation's rows]
 
 `backtrack` tries the step sizes 1, 1/2, 1/4, ... (one merit evaluation per trial, usually
 one) and takes the first, the longest, that satisfies the Armijo condition
@@ -20,22 +21,27 @@ ARMIJO = 1e-4   # sufficient-decrease fraction of the directional derivative
 
 class MeritTerms(NamedTuple):
     """What the merit and the stopping test need to know of a point: J, the sums (for the
-    merit) and maxima (for feasibility) of |defects| and of the state-bound violations."""
+    merit) and maxima (for feasibility) of |defects|, of the state-bound violations and, for
+    a problem with separation constraints, of their violations (else None)."""
 
     cost: jax.Array
     defect_sum: jax.Array
     violation_sum: jax.Array
     defect_max: jax.Array
     violation_max: jax.Array
+    separation_sum: jax.Array | None = None
+    separation_max: jax.Array | None = None
 
     @property
     def feasibility(self):
-        return jnp.maximum(self.defect_max, self.violation_max)
+        f = jnp.maximum(self.defect_max, self.violation_max)
+        return f if self.separation_max is None else jnp.maximum(f, self.separation_max)
 
 
-def merit(terms: MeritTerms, mu, rho):
-    """phi = J + mu sum |defects| + rho sum violations."""
-    return terms.cost + mu * terms.defect_sum + rho * terms.violation_sum
+def merit(terms: MeritTerms, mu, rho, rho_sep=None):
+    """phi = J + mu sum |defects| + rho sum violations (+ rho_sep sum separation violations)."""
+    value = terms.cost + mu * terms.defect_sum + rho * terms.violation_sum
+    return value if terms.separation_sum is None else value + rho_sep * terms.separation_sum
 
 
 def backtrack(trial: Callable, merit0, slope, steps):

@@ -23,13 +23,15 @@ from .guesses import initial_guesses
 from .model import NU, NX, predict_svs
 from .perception import perceive
 from .precision import in_float64
+from .separation import separation_svs
 from .validation import as_array, as_scalar
 
 
 class OCPSolution(NamedTuple):
     """x (N+1, 5), u (N, 2); cost: J of §4; status: "converged" | "max_iter" | "failed" |
     "infeasible"; iterations: SQP iterations of the returned start; stationarity,
-    feasibility: final residuals; start: index of the start it came from; start_costs (G,)
+    feasibility: final residuals (separation: the largest violation max(0, -g) of the safe
+    formulation's separation constraints, 0 in the paper's); start: index of the start it came from; start_costs (G,)
     and start_status (G,): the cost and status name of every start."""
 
     x: np.ndarray
@@ -39,16 +41,19 @@ class OCPSolution(NamedTuple):
     iterations: int
     stationarity: float
     feasibility: float
+    separation: float
     start: int
     start_costs: np.ndarray
     start_status: tuple
 
 
 def ocp_params(x0, svs, y_goal, v_ref, cfg: PlannerConfig, valid=None) -> OCPParams:
-    """Perceive the nearest SVs of svs (n, 4) from x0 and predict them over the horizon."""
+    """Perceive the nearest SVs of svs (n, 4) from x0 and predict them over the horizon; in
+    the safe formulation also each lane's leader and follower, kept apart by constraints."""
     perceived, mask, _ = perceive(x0, svs, cfg.n_perceived, valid)
+    separation = separation_svs(x0, svs, cfg, valid) if cfg.safety == "safe" else None
     return OCPParams(x0, predict_svs(perceived, cfg.horizon, cfg.dt), mask,
-                     jnp.asarray(y_goal, jnp.float64), jnp.asarray(v_ref, jnp.float64))
+                     jnp.asarray(y_goal, jnp.float64), jnp.asarray(v_ref, jnp.float64), separation)
 
 
 def best_start(result: sqp.SQPResult):
@@ -106,5 +111,5 @@ def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, ini
         x=result.x[b], u=result.u[b], cost=float(result.cost[b]),
         status=sqp.STATUS_NAMES[int(result.status[b])], iterations=int(result.iterations[b]),
         stationarity=float(result.stationarity[b]), feasibility=float(result.feasibility[b]),
-        start=int(b), start_costs=np.asarray(result.cost),
+        separation=float(result.separation[b]), start=int(b), start_costs=np.asarray(result.cost),
         start_status=tuple(sqp.STATUS_NAMES[int(s)] for s in result.status))

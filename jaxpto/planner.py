@@ -22,11 +22,13 @@ from .compile import jit
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams
 from .decision import decide
+from .failsafe import braking_plan, overlap_free
 from .guesses import lateral_move
 from .model import NU, NX, predict_svs
 from .perception import perceive
 from .precision import in_float64
 from .qp import StageVectors, zero_multipliers
+from .separation import n_separated, separation_svs
 from .road import nearest_lane_centre
 from .validation import as_array
 
@@ -35,6 +37,9 @@ from .validation import as_array
 # interior point, capped at 15 iterations). Why five: README, "Why the default step does five
 # SQP iterations"; benchmarks/closed_loop_modes.py compares the modes in closed loop.
 PLANNER_OPTIONS = SolverOptions(max_iter=5, qp_tol=1e-8, qp_max_iter=15)
+# the safe formulation: a candidate whose separation constraints are violated by more than
+# this (the normalised distance g of `jaxpto.separation`) is not admissible
+SEPARATION_TOL = 0.01
 
 
 class PlannerMemory(NamedTuple):
@@ -52,12 +57,18 @@ class PlannerMemory(NamedTuple):
 class Plan(NamedTuple):
     """The result of one planning step (B candidates, M perceived SVs).
 
-    u0 (2,) input to apply; choice () chosen candidate; y_goal, v_ref () its target;
+    u0 (2,) input to apply; choice () chosen candidate (-1: the fail-safe); y_goal, v_ref ()
+    its target (the fail-safe's: its lane centre, 0 m/s);
     x (B, N+1, 5), u (B, N, 2) every candidate's trajectory; status (B,) int codes
     (`jaxpto.STATUS_NAMES`); iterations (B,) SQP iterations; qp_iterations (B,) QP
     iterations of all its QPs; cost (B,) J; admissible (B,); score (B,)
     evaluation (inf if not admissible); sub_costs (B, 4); min_h (B,); no_safe_candidate ();
-    perceived (M, 4), perceived_mask (M,), perceived_index (M,) the SVs planned against.
+    perceived (M, 4), perceived_mask (M,), perceived_index (M,) the SVs planned against;
+    separation (B,) each candidate's largest separation violation (0 in the paper's
+    formulation); fail_safe () whether the fail-safe drives this step; fail_safe_x (N+1, 5)
+    the fail-safe's braking plan and fail_safe_clear () whether it keeps its footprint apart
+    from every SV's prediction (the safe formulation; False and the current state repeated in
+    the paper's).
     """
 
     u0: jax.Array
@@ -78,39 +89,71 @@ class Plan(NamedTuple):
     perceived: jax.Array
     perceived_mask: jax.Array
     perceived_index: jax.Array
+    separation: jax.Array
+    fail_safe: jax.Array
+    fail_safe_x: jax.Array
+    fail_safe_clear: jax.Array
 
 
 def cold_memory(x, targets, y_prev, cfg: PlannerConfig) -> PlannerMemory:
     """Initial warm starts: a 3 s lateral move to each candidate's goal at the current speed."""
     speed = jnp.maximum(x[3], 1.0)
     xs, us = jax.vmap(lambda y: lateral_move(x, y, speed, 3.0, cfg))(targets[:, 0])
-    multipliers = jax.vmap(lambda _: zero_multipliers(cfg.horizon, NX, NU))(targets[:, 0])
+    rows = n_separated(cfg) if cfg.safety == "safe" else 0
+    multipliers = jax.vmap(lambda _: zero_multipliers(cfg.horizon, NX, NU, rows))(targets[:, 0])
     return PlannerMemory(xs, us, jnp.asarray(y_prev, jnp.float64), multipliers)
 
 
 def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: SolverOptions,
               valid=None):
     """One planning step, pure. x (5,) EV state; svs (n, 4); targets (B, 2) (y_g, v_ref);
-    valid: optional (n,) bool of real SV rows. Returns (Plan, next PlannerMemory)."""
+    valid: optional (n,) bool of real SV rows. Returns (Plan, next PlannerMemory).
+
+    The safe formulation (cfg.safety == "safe") keeps the paper's costs (against the nearest
+    cfg.n_perceived SVs) and adds separation constraints against each lane's leader and
+    follower; it admits only candidates that are not failed, keep their separation (to
+    SEPARATION_TOL) and whose footprints stay apart from every SV's constant-velocity prediction
+    over the whole horizon, and drives the fail-safe when none is."""
+    safe = cfg.safety == "safe"
     perceived, mask, index = perceive(x, svs, cfg.n_perceived, valid)
     svs_pred = predict_svs(perceived, cfg.horizon, cfg.dt)
-    params = OCPParams(x, svs_pred, mask, targets[:, 0], targets[:, 1])
-    solve = jax.vmap(sqp.solve, in_axes=(OCPParams(None, None, None, 0, 0), 0, 0, None, None, 0))
+    separation = separation_svs(x, svs, cfg, valid) if safe else None
+    params = OCPParams(x, svs_pred, mask, targets[:, 0], targets[:, 1], separation)
+    solve = jax.vmap(sqp.solve, in_axes=(OCPParams(None, None, None, 0, 0, None), 0, 0, None, None, 0))
     result = solve(params, memory.x, memory.u, cfg, opts, memory.multipliers)
     failed = result.status == sqp.FAILED
-    decision = decide(result.x, result.u, targets[:, 0], memory.y_prev, svs_pred, mask, cfg, ~failed)
+    usable = ~failed
+    if safe:      # footprints apart from every SV's prediction, over the whole horizon
+        every = predict_svs(svs, cfg.horizon, cfg.dt)
+        real = jnp.ones(svs.shape[:1], bool) if valid is None else valid
+        clear = lambda xs: overlap_free(xs, every, real)
+        usable = usable & jax.vmap(clear)(result.x) & (result.separation <= SEPARATION_TOL)
+    decision = decide(result.x, result.u, targets[:, 0], memory.y_prev, svs_pred, mask, cfg, usable)
     c = decision.choice
-    plan = Plan(u0=result.u[c, 0], choice=c, y_goal=targets[c, 0], v_ref=targets[c, 1],
+    if safe:
+        fail_safe_x, fail_safe_u = braking_plan(x, cfg)
+        engaged = decision.no_safe_candidate
+        lane = nearest_lane_centre(x[1], cfg.lanes)
+        u0 = jnp.where(engaged, fail_safe_u[0], result.u[c, 0])
+        choice = jnp.where(engaged, -1, c)
+        y_goal, v_ref = jnp.where(engaged, lane, targets[c, 0]), jnp.where(engaged, 0.0, targets[c, 1])
+        fail_safe_clear = clear(fail_safe_x)
+    else:
+        u0, choice, y_goal, v_ref = result.u[c, 0], c, targets[c, 0], targets[c, 1]
+        engaged, fail_safe_clear = jnp.array(False), jnp.array(False)
+        fail_safe_x = jnp.broadcast_to(x, (cfg.horizon + 1, NX))
+    plan = Plan(u0=u0, choice=choice, y_goal=y_goal, v_ref=v_ref,
                 x=result.x, u=result.u, status=result.status, iterations=result.iterations,
                 qp_iterations=result.qp_iterations, cost=result.cost, admissible=decision.admissible,
                 score=decision.score, sub_costs=decision.sub_costs, min_h=decision.min_h,
                 no_safe_candidate=decision.no_safe_candidate, perceived=perceived,
-                perceived_mask=mask, perceived_index=index)
+                perceived_mask=mask, perceived_index=index, separation=result.separation,
+                fail_safe=engaged, fail_safe_x=fail_safe_x, fail_safe_clear=fail_safe_clear)
     # warm starts: each candidate's own solution shifted; a failed one starts afresh
     xs_next, us_next = sqp.shift(result.x, result.u, cfg.dt)
     fresh = cold_memory(xs_next[c, 0], targets, 0.0, cfg)
     restart = lambda cold, warm: jnp.where(failed.reshape(failed.shape + (1,) * (warm.ndim - 1)), cold, warm)
-    warm = PlannerMemory(xs_next, us_next, targets[c, 0], sqp.shift_multipliers(result.multipliers))
+    warm = PlannerMemory(xs_next, us_next, y_goal, sqp.shift_multipliers(result.multipliers))
     memory = warm._replace(x=restart(fresh.x, warm.x), u=restart(fresh.u, warm.u),
                            multipliers=jax.tree.map(restart, fresh.multipliers, warm.multipliers))
     return plan, memory
@@ -203,10 +246,12 @@ class Planner:
         B, N = self.n_candidates, self.cfg.horizon
         if not isinstance(memory.multipliers, StageVectors):
             raise ValueError(f"memory.multipliers must be a StageVectors, got {type(memory.multipliers).__name__}")
-        for name, value, shape in (("x", memory.x, (B, N + 1, NX)), ("u", memory.u, (B, N, NU)),
-                                   ("y_prev", memory.y_prev, ()),
-                                   ("multipliers.x", memory.multipliers.x, (B, N + 1, NX)),
-                                   ("multipliers.u", memory.multipliers.u, (B, N, NU))):
+        checks = [("x", memory.x, (B, N + 1, NX)), ("u", memory.u, (B, N, NU)), ("y_prev", memory.y_prev, ()),
+                  ("multipliers.x", memory.multipliers.x, (B, N + 1, NX)),
+                  ("multipliers.u", memory.multipliers.u, (B, N, NU))]
+        if self.cfg.safety == "safe":
+            checks.append(("multipliers.c", memory.multipliers.c, (B, N + 1, n_separated(self.cfg))))
+        for name, value, shape in checks:
             if tuple(np.shape(value)) != shape:
                 raise ValueError(f"memory.{name} has shape {np.shape(value)}, expected {shape} for this planner")
             if not np.all(np.isfinite(value)):

@@ -16,6 +16,11 @@ QP is feasible, also when x0 lies outside the bounds; input bounds are hard and 
 config and options are static. Status codes: CONVERGED, MAX_ITER, FAILED (a non-finite value
 appeared: the last finite iterate is returned), INFEASIBLE (stationary, but the state bounds
 cannot be met from x0).
+
+With `params.separation` given (the safe formulation), the OCP also has the separation constraints
+g(x_k, o_k) >= 0 of `jaxpto.separation` on x_1..x_N, linearised into the QP's general rows,
+soft with the exact penalty `SolverOptions.separation_penalty`; INFEASIBLE then also means
+that the separation cannot be kept from x0 (e.g. an SV cut in closer than braking allows).
 """
 
 from __future__ import annotations
@@ -33,6 +38,7 @@ from .model import NU, NX, input_bounds, rk4_step, state_bounds
 from .precision import require_float64
 from .qp import StageQP, StageVectors, gradient_scale, zero_multipliers
 from .qp_step import qp_step
+from .separation import horizon_separation, linearised
 
 CONVERGED, MAX_ITER, FAILED, INFEASIBLE = 0, 1, 2, 3
 STATUS_NAMES = ("converged", "max_iter", "failed", "infeasible")
@@ -42,10 +48,12 @@ class SQPResult(NamedTuple):
     """x (N+1, 5), u (N, 2): the solution (finite if the guess is); cost: J; status: int code;
     iterations: SQP iterations; qp_iterations: QP iterations (active-set and interior-point),
     all QPs together; stationarity: scaled Lagrangian gradient of the last QP's linearisation
-    point; feasibility: max defect or state-bound violation of (x, u) (cost, stationarity and
-    feasibility are inf where not finite, e.g. after a failure from non-finite data);
-    multipliers: the last QP's bound multipliers (StageVectors x (N+1, 5), u (N, 2)), the
-    warm start of the next solve (`shift_multipliers`)."""
+    point; feasibility: max defect, state-bound or separation violation of (x, u) (cost,
+    stationarity and feasibility are inf where not finite, e.g. after a failure from
+    non-finite data); multipliers: the last QP's inequality multipliers (StageVectors x
+    (N+1, 5), u (N, 2), c (N+1, M) with separation constraints), the warm start of the next
+    solve (`shift_multipliers`); separation: the largest separation violation max(0, -g) (0
+    without separation constraints)."""
 
     x: jax.Array
     u: jax.Array
@@ -56,6 +64,7 @@ class SQPResult(NamedTuple):
     stationarity: jax.Array
     feasibility: jax.Array
     multipliers: StageVectors
+    separation: jax.Array
 
 
 class _Iterate(NamedTuple):
@@ -94,18 +103,35 @@ def bound_violation(xs, lower, upper):
     return jnp.maximum(lower - xs[1:], 0.0) + jnp.maximum(xs[1:] - upper, 0.0)
 
 
+def has_separation(params: OCPParams) -> bool:
+    """Whether the OCP has separation constraints (static: params.separation is given)."""
+    return params.separation is not None
+
+
+def separation_violation(xs, params: OCPParams, cfg: PlannerConfig):
+    """max(0, -g) of the separation constraints on x_1..x_N, (N, M)."""
+    sep = params.separation
+    return jnp.maximum(-horizon_separation(xs[1:], sep._replace(svs=sep.svs[1:]), cfg), 0.0)
+
+
 def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: _Bounds) -> MeritTerms:
-    """J and the defect and state-bound-violation sums and maxima of (xs, us)."""
+    """J and the defect, state-bound-violation (and separation-violation) sums and maxima of
+    (xs, us)."""
     d = jnp.abs(defects(xs, us, cfg.dt))
     violation = bound_violation(xs, bd.x_lo, bd.x_hi)
-    return MeritTerms(objective(xs, us, params, cfg), jnp.sum(d), jnp.sum(violation),
-                      jnp.max(d), jnp.max(violation))
+    terms = MeritTerms(objective(xs, us, params, cfg), jnp.sum(d), jnp.sum(violation), jnp.max(d), jnp.max(violation))
+    if not has_separation(params):
+        return terms
+    sep = separation_violation(xs, params, cfg)
+    return terms._replace(separation_sum=jnp.sum(sep), separation_max=jnp.max(sep, initial=0.0))
 
 
 def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
               bd: _Bounds) -> tuple[QuadraticModel, StageQP]:
     """The GGN model of J at (xs, us) and the QP in (dX, dU): linearised RK4 dynamics (forward
-    mode), the bounds shifted to the point, state bounds soft with `opts.bound_penalty`."""
+    mode), the bounds shifted to the point, state bounds soft with `opts.bound_penalty`; the
+    separation constraints (if any) as general rows C_k dx_k >= -g_k, soft with
+    `opts.separation_penalty`."""
     model = quadratic_model(xs, us, params, cfg)
     # the dynamics' Jacobians, and F(x, u) itself as the auxiliary output
     jac = jax.vmap(jax.jacfwd(lambda x, u: (rk4_step(x, u, cfg.dt),) * 2, argnums=(0, 1), has_aux=True))
@@ -115,7 +141,14 @@ def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions
                 A=A, B=B, b=F - xs[1:], x_init=params.x0 - xs[0],
                 x_lower=bd.x_lo - xs, x_upper=bd.x_hi - xs, x_penalty=jnp.full(xs.shape, opts.bound_penalty),
                 u_lower=bd.u_lo - us, u_upper=bd.u_hi - us, u_penalty=jnp.full(us.shape, jnp.inf))
-    return model, sub
+    if not has_separation(params):
+        return model, sub
+    g, C = linearised(xs, params.separation, cfg)
+    # rows on x_1..x_N (x_0 is given: a row there could not move)
+    stages = jnp.arange(g.shape[0])[:, None] >= 1
+    lower = jnp.where(params.separation.mask[None, :] & stages, -g, -jnp.inf)
+    return model, sub._replace(C=C, c_lower=lower, c_upper=jnp.full(g.shape, jnp.inf),
+                               c_penalty=jnp.full(g.shape, opts.separation_penalty))
 
 
 def stationarity(model: QuadraticModel, sub: StageQP, dx, du):
@@ -129,8 +162,8 @@ def stationarity(model: QuadraticModel, sub: StageQP, dx, du):
 def termination_status(finite, stationary, terms: MeritTerms, iteration, opts: SolverOptions):
     """The status after an iteration: FAILED if a non-finite value appeared; CONVERGED if
     stationary and feasible to `tol_feas`; INFEASIBLE if stationary with the dynamics met but
-    a state bound violated (the EV cannot meet its bounds from x0); MAX_ITER otherwise (the
-    loop stops at `max_iter`)."""
+    a state bound or separation constraint violated (the EV cannot meet it from x0); MAX_ITER
+    otherwise (the loop stops at `max_iter`)."""
     return jnp.select(
         [~finite, stationary & (terms.feasibility <= opts.tol_feas),
          stationary & (terms.defect_max <= opts.tol_feas), iteration >= opts.max_iter],
@@ -148,16 +181,20 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     stat = stationarity(model, sub, dx, du)
 
     mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(qp.costate)))
+    rho_sep = opts.separation_penalty
     slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * it.terms.defect_sum
              + rho * (jnp.sum(bound_violation(xs + dx, bd.x_lo, bd.x_hi)) - it.terms.violation_sum))
+    if has_separation(params):      # the violation the linearised rows predict at the full step
+        predicted = jnp.maximum(sub.c_lower - jnp.einsum("kmi,ki->km", sub.C, dx), 0.0)[1:]
+        slope = slope + rho_sep * (jnp.sum(predicted) - it.terms.separation_sum)
     point_at = lambda alpha: (xs + alpha * dx, jnp.clip(us + alpha * du, bd.u_lo, bd.u_hi))
 
     def trial(alpha):
         terms = merit_terms(*point_at(alpha), params, cfg, bd)
-        return merit(terms, mu, rho), terms
+        return merit(terms, mu, rho, rho_sep), terms
 
     steps = jnp.asarray(0.5 ** np.arange(opts.ls_steps))
-    k, terms, full_merit = backtrack(trial, merit(it.terms, mu, rho), slope, steps)
+    k, terms, full_merit = backtrack(trial, merit(it.terms, mu, rho, rho_sep), slope, steps)
     x_new, u_new = point_at(steps[k])
 
     finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
@@ -181,16 +218,18 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     bd = _Bounds.of(cfg)
     x0 = jnp.asarray(x_init).at[0].set(params.x0)
     u0 = jnp.clip(jnp.asarray(u_init), bd.u_lo, bd.u_hi)
-    y0 = zero_multipliers(cfg.horizon, NX, NU) if multipliers is None else multipliers
+    nc = params.separation.mask.shape[0] if has_separation(params) else 0
+    y0 = zero_multipliers(cfg.horizon, NX, NU, nc) if multipliers is None else multipliers
     start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd), y0, jnp.zeros(()), jnp.array(0),
                      jnp.array(0), jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
     final = jax.lax.while_loop(lambda it: ~it.done, lambda it: _iterate(it, params, cfg, opts, bd), start)
     # a solve that failed from its start (non-finite data) has no finite cost or residuals:
     # report them as inf, never NaN
     finite_or_inf = lambda a: jnp.where(jnp.isfinite(a), a, jnp.inf)
+    separation = final.terms.separation_max if has_separation(params) else jnp.zeros(())
     return SQPResult(final.x, final.u, finite_or_inf(final.terms.cost), final.status, final.iteration,
                      final.qp_iterations, finite_or_inf(final.stationarity),
-                     finite_or_inf(final.terms.feasibility), final.y)
+                     finite_or_inf(final.terms.feasibility), final.y, finite_or_inf(separation))
 
 
 def _shift_stages(a):

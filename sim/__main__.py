@@ -14,7 +14,7 @@ import jax
 
 from jaxpto.planner import PlannerPolicy
 
-from .cli_options import add_planner_options, make_policy, planner_config, planners
+from .cli_options import add_planner_options, planner_config, runs
 from .closed_loop import check_dt, run_episode
 from .metrics import episode_metrics
 from .report import table
@@ -54,38 +54,41 @@ def main(argv=None) -> int:
         return batch_main(argv[1:])
     args = parse_args(argv)
     jax.config.update("jax_enable_x64", True)     # this process computes in float64 throughout
-    cfg = planner_config(args)
     try:
         scenario = load_scenario(args)
-        check_dt(scenario.dt, cfg)
+        for preset in args.preset:
+            check_dt(scenario.dt, planner_config(preset))
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
-    names = planners(args)
+    selected = runs(args)
     print(f"jaxpto on {jax.devices()[0].platform.upper()} ({platform.processor() or platform.machine()}), "
-          f"{scenario.n_svs} SVs, {scenario.duration:g} s, preset '{args.preset}'", flush=True)
+          f"{scenario.n_svs} SVs, {scenario.duration:g} s, presets {', '.join(dict.fromkeys(args.preset))}",
+          flush=True)
     results, logs, info = {}, {}, {}
-    for name in names:
-        policy = make_policy(name, cfg)
+    for run in selected:
+        policy = run.policy
         planner = isinstance(policy, PlannerPolicy)
-        what = f"{len(policy.targets)} candidates" if planner else "baseline driver"
-        print(f"[{name.upper()}] {what}: compiling the episode and running {scenario.n_steps} steps ...",
+        what = f"{len(policy.targets)} candidates, preset '{run.preset}'" if planner else "baseline driver"
+        print(f"[{run.label.upper()}] {what}: compiling the episode and running {scenario.n_steps} steps ...",
               flush=True)
         start = time.perf_counter()
         log = run_episode(scenario, policy, time_steps=not args.no_timing)
         metrics = episode_metrics(log)
-        results[name], logs[name] = metrics, log
-        info[name] = dict(compile_s=log.compile_s, episode_wall_s=log.episode_wall_s,
-                          total_s=time.perf_counter() - start,
-                          candidates=[list(t) for t in policy.targets] if planner else None)
-        print(f"[{name.upper()}] compiled in {log.compile_s:.1f} s, episode ran in "
+        results[run.label], logs[run.label] = metrics, log
+        info[run.label] = dict(preset=run.preset if planner else None, compile_s=log.compile_s,
+                               episode_wall_s=log.episode_wall_s, total_s=time.perf_counter() - start,
+                               candidates=[list(t) for t in policy.targets] if planner else None)
+        print(f"[{run.label.upper()}] compiled in {log.compile_s:.1f} s, episode ran in "
               f"{log.episode_wall_s:.2f} s, T_solve {metrics['T_solve_ms']:.2f} ms/step, "
               f"{metrics['collisions']} footprint collisions", flush=True)
-    print()
-    print(table(results, args.preset))
+    for preset in dict.fromkeys(run.preset for run in selected):
+        rows = {run.name: results[run.label] for run in selected if run.preset == preset}
+        print(f"\nTable II, preset '{preset}'" + (" (the safe formulation)" if preset == "default" else ""))
+        print(table(rows, preset))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(dict(preset=args.preset, scenario=scenario.to_dict(), metrics=results, runs=info,
+            json.dump(dict(presets=args.preset, scenario=scenario.to_dict(), metrics=results, runs=info,
                            jax=jax.__version__, device=str(jax.devices()[0])), f, indent=2)
         print(f"\nwrote {args.json}")
     if args.plot:

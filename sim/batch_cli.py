@@ -19,7 +19,7 @@ import sys
 
 import jax
 
-from .cli_options import add_planner_options, make_policy, planner_config, planners
+from .cli_options import add_planner_options, runs
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -88,28 +88,27 @@ def main(argv=None) -> int:
     from .stats import summarise, table
 
     lead = jax.process_index() == 0
-    cfg = planner_config(args)
     settings = tuple(SETTINGS) if args.behaviour == "all" else (args.behaviour,)
     overrides = {k: v for k, v in (("n_svs", args.n_svs), ("duration", args.duration)) if v is not None}
     if lead:
         print(f"jaxpto batch on {jax.device_count()} {jax.devices()[0].platform.upper()} device(s) in "
               f"{jax.process_count()} process(es) ({platform.processor() or platform.machine()}): "
-              f"{args.n} scenarios per setting, seed {args.seed}, preset '{args.preset}'", flush=True)
-    summaries, runs, episodes = {}, {}, {}
+              f"{args.n} scenarios per setting, seed {args.seed}, presets {', '.join(dict.fromkeys(args.preset))}",
+              flush=True)
+    selected, summaries, timings, episodes = runs(args), {}, {}, {}
     for setting in settings:
         traffic = dataclasses.replace(SETTINGS[setting], **overrides)
         scenarios = random_scenarios(jax.random.key(args.seed), args.n, traffic)
-        for name in planners(args):
-            result = run_batch(scenarios, make_policy(name, cfg), chunk_size=args.chunk,
-                               progress=not args.no_progress)
-            key = (name, setting)
+        for run in selected:
+            result = run_batch(scenarios, run.policy, chunk_size=args.chunk, progress=not args.no_progress)
+            key = (run.label, setting)
             summaries[key] = summarise(result.metrics)
             episodes[key] = result.metrics
-            runs[key] = dict(compile_s=result.compile_s, wall_s=result.wall_s,
+            timings[key] = dict(compile_s=result.compile_s, wall_s=result.wall_s,
                              episodes_per_s=result.episodes_per_s, chunk_size=result.chunk_size,
                              n_devices=result.n_devices, n_processes=result.n_processes)
             if lead:
-                print(f"[{name.upper()} / {setting}] compiled in {result.compile_s:.1f} s, {args.n} episodes "
+                print(f"[{run.label.upper()} / {setting}] compiled in {result.compile_s:.1f} s, {args.n} episodes "
                       f"in {result.wall_s:.1f} s ({result.episodes_per_s:.2f} episodes/s)", flush=True)
     if not lead:
         return 0
@@ -120,7 +119,7 @@ def main(argv=None) -> int:
         with open(args.out, "w") as f:
             json.dump(dict(args=vars(args), jax=jax.__version__, device=str(jax.devices()[0]),
                            summaries={label(k): v for k, v in summaries.items()},
-                           runs={label(k): v for k, v in runs.items()},
+                           runs={label(k): v for k, v in timings.items()},
                            episodes={label(k): {m: v.tolist() for m, v in e.items()}
                                      for k, e in episodes.items()}), f, indent=1)
         print(f"\nwrote {args.out}")

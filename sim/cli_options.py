@@ -1,9 +1,10 @@
 """Command-line options shared by `python -m sim` and `python -m sim batch`: which drivers of
-the EV to run (the planner's candidate sets and the baseline drivers) and with which preset."""
+the EV to run (the planner's candidate sets and the baseline drivers) and with which presets."""
 
 from __future__ import annotations
 
 import argparse
+from typing import NamedTuple
 
 import jaxpto
 from jaxpto.candidates import PRESETS
@@ -12,30 +13,53 @@ from jaxpto.policy import Policy
 from .drivers import DRIVERS, driver
 
 PLANNERS = PRESETS + DRIVERS     # what --planner names: the candidate sets, then the baselines
+# what --preset names: the safe formulation (PlannerConfig()), the paper's formulation with
+# lambda = 5e5 (the Table II reproduction) and every value as printed (lambda = 5)
+CONFIGS = {"default": jaxpto.PlannerConfig, "reproduction": jaxpto.PlannerConfig.reproduction,
+           "paper": jaxpto.PlannerConfig.paper}
+
+
+class Run(NamedTuple):
+    """One driver of the EV to run: label (the planner's name, with '-<preset>' after the
+    first preset), preset, name (a --planner name), policy."""
+
+    label: str
+    preset: str
+    name: str
+    policy: Policy
 
 
 def add_planner_options(parser: argparse.ArgumentParser) -> None:
-    """--planner pto1|pto3|pto6|idm-mobil|idm-lane|all and --preset default|paper."""
+    """--planner pto1|pto3|pto6|idm-mobil|idm-lane|all and --preset default|reproduction|paper ..."""
     parser.add_argument("--planner", choices=PLANNERS + ("all",), default="all",
                         help="which driver of the EV to run: a candidate set of the planner, or a "
                              "baseline driver (idm-mobil: IDM with MOBIL lane changes, idm-lane: IDM "
                              "lane keeping); default: all")
-    parser.add_argument("--preset", choices=("default", "paper"), default="default",
-                        help="planner parameters: 'default' (safety weight lambda = 5e5, reproduces "
-                             "the paper's behaviour) or 'paper' (every value as printed, lambda = 5)")
+    parser.add_argument("--preset", choices=tuple(CONFIGS), nargs="+", default=["default", "reproduction"],
+                        help="the planner's parameters, one or more: 'default' (the safe formulation), "
+                             "'reproduction' (the paper's formulation with lambda = 5e5, which "
+                             "reproduces its behaviour) and/or 'paper' (every value as printed, "
+                             "lambda = 5); default: default reproduction")
 
 
-def planners(args: argparse.Namespace) -> tuple:
-    """The driver names that --planner selects."""
-    return PLANNERS if args.planner == "all" else (args.planner,)
+def planner_config(preset: str) -> jaxpto.PlannerConfig:
+    """The PlannerConfig of a --preset name."""
+    return CONFIGS[preset]()
 
 
-def planner_config(args: argparse.Namespace) -> jaxpto.PlannerConfig:
-    """The PlannerConfig of --preset."""
-    return jaxpto.PlannerConfig() if args.preset == "default" else jaxpto.PlannerConfig.paper()
-
-
-def make_policy(name: str, cfg: jaxpto.PlannerConfig) -> Policy:
-    """The policy a --planner name stands for: the planner with that candidate set, or the
-    baseline driver, with the config cfg."""
-    return driver(name, cfg) if name in DRIVERS else jaxpto.Planner(cfg, name).policy()
+def runs(args: argparse.Namespace) -> list[Run]:
+    """What --planner and --preset select: each candidate set under each preset, and each
+    baseline driver once (they use only the EV's bounds, which the presets share)."""
+    names = PLANNERS if args.planner == "all" else (args.planner,)
+    presets = list(dict.fromkeys(args.preset))
+    out = []
+    for i, preset in enumerate(presets):
+        cfg = planner_config(preset)
+        for name in names:
+            if name in DRIVERS:
+                if i == 0:
+                    out.append(Run(name, preset, name, driver(name, cfg)))
+            else:
+                label = name if i == 0 else f"{name}-{preset}"
+                out.append(Run(label, preset, name, jaxpto.Planner(cfg, name).policy()))
+    return out

@@ -13,12 +13,11 @@
 
 The EV sees the SVs' states only: an SV with a lateral speed above 0.1 m/s counts in the lane
 it moves towards as well as its own. A lane change is steered through the EV's kinematic
-model (input omega_dot) by a cascade that turns the lateral error into a heading and the
-heading error into a yaw rate:
+model (input omega_dot) by the lane-keeping cascade of `jaxpto.lateral`.
 
-    theta_d = asin(clip((y_target - py) / (tau_y max(v, 1)), +-sin(0.9 theta_max))),
-    omega_d = clip((theta_d - theta) / tau_theta, +-omega_max),
-    omega_dot = clip((omega_d - omega) / dt, +-omega_dot_max).
+`EmergencyBraking(cfg)` brakes in its lane at cfg.a_emergency down to standstill (the
+planner's fail-safe, `jaxpto.failsafe`): the driver the scenario generator's avoidability
+check assumes.
 
 Everything is branch-free JAX: the drivers run inside the compiled episode like the planner.
 """
@@ -32,6 +31,8 @@ import jax
 import jax.numpy as jnp
 
 from jaxpto.config import PlannerConfig
+from jaxpto.failsafe import braking_input
+from jaxpto.lateral import TAU_THETA, TAU_Y, steer_to
 from jaxpto.road import LANE_WIDTH, nearest_lane_centre
 
 from .behaviour import BehaviourParams, adjacent_lanes, lane_change_options, neighbours
@@ -71,8 +72,8 @@ class IDMDriver:
     cfg: PlannerConfig = PlannerConfig()
     lane_changes: bool = True
     traffic: BehaviourParams = BehaviourParams()
-    tau_y: float = 1.2
-    tau_theta: float = 0.25
+    tau_y: float = TAU_Y
+    tau_theta: float = TAU_THETA
 
     @property
     def name(self) -> str:
@@ -103,7 +104,7 @@ class IDMDriver:
         a_idm = idm_acceleration(vx, cfg.v_goal, gap, vx - jnp.where(jnp.isfinite(gap), v_ahead[0, lead], vx), p.idm)
         y_target, started = self._lane_choice(state, ego, a_idm, cx, cy, cy_target, cv, exclude)
         since = jnp.where(started, 0.0, state.since_change + cfg.dt)
-        u0 = jnp.stack([jnp.clip(a_idm, cfg.a_min, cfg.a_max), self._steer(ego, y_target)])
+        u0 = jnp.stack([jnp.clip(a_idm, cfg.a_min, cfg.a_max), steer_to(ego, y_target, cfg, self.tau_y, self.tau_theta)])
         return u0, DriverState(y_target, since), DriverInfo(y_target, jnp.asarray(cfg.v_goal), gap, started)
 
     def _lane_choice(self, state: DriverState, ego, a_self, cx, cy, cy_target, cv, exclude):
@@ -122,14 +123,21 @@ class IDMDriver:
         best = jnp.argmax(jnp.where(mobil[0], options.incentive[0], -jnp.inf))
         return jnp.where(start, y_side[0, best], state.y_target), start
 
-    def _steer(self, ego, y_target):
-        """omega_dot (rad/s^2) of the lateral cascade (module docstring)."""
-        cfg = self.cfg
-        _, py, theta, v, omega = ego
-        reach = jnp.sin(0.9 * cfg.theta_max)
-        theta_d = jnp.arcsin(jnp.clip((y_target - py) / (self.tau_y * jnp.maximum(v, 1.0)), -reach, reach))
-        omega_d = jnp.clip((theta_d - theta) / self.tau_theta, -cfg.omega_max, cfg.omega_max)
-        return jnp.clip((omega_d - omega) / cfg.dt, -cfg.omega_dot_max, cfg.omega_dot_max)
+
+@dataclasses.dataclass(frozen=True)
+class EmergencyBraking:
+    """Braking in the lane at cfg.a_emergency from the first step to standstill; state: the
+    lane centre it keeps (m); info: a DriverInfo (v_ref 0)."""
+
+    cfg: PlannerConfig = PlannerConfig()
+    name: str = "emergency-braking"
+
+    def init(self, ego, svs=None):
+        return nearest_lane_centre(jnp.asarray(ego)[1], self.cfg.lanes)
+
+    def step(self, y_lane, ego, svs, valid=None):
+        u0 = braking_input(ego, y_lane, self.cfg)
+        return u0, y_lane, DriverInfo(y_lane, jnp.zeros(()), jnp.full((), jnp.inf), jnp.asarray(False))
 
 
 def driver(name: str, cfg: PlannerConfig) -> IDMDriver:

@@ -24,6 +24,8 @@ from jaxpto.perception import perceive
 from jaxpto.planner import Plan
 from jaxpto.precision import in_float64
 
+from .responsibility import contacts
+
 METRIC_NAMES = ("e_mean", "e_max", "S_min", "d_min", "collisions", "P_safe", "A_mean", "T_solve_ms",
                 "L_long", "P_LC", "contacts", "ev_at_fault", "no_safe")
 SWITCH_BACK_WINDOW = 2.0   # s: returning to a lane left less than this long ago is a switch back
@@ -111,13 +113,13 @@ def trajectory_metrics(ego, inputs, svs, cfg: PlannerConfig, y_goal, admissible=
     (it is measured from Python).
 
     Contacts: a contact with SV j begins at step k when the footprints overlap at x_k but
-    not at x_{k-1}; the EV is at fault for it when the SV's centre is ahead of the EV's
-    (ox > px) at that step. `contacts` and `ev_at_fault` count them.
+    not at x_{k-1}; who is responsible follows `sim.responsibility` (a rear-end is the rear
+    car's, a lateral contact the mover's, a close cut-in the cutter's). `contacts` and
+    `ev_at_fault` count them.
     """
     speed_error = jnp.abs(ego[:, 3] - cfg.v_goal)                              # (K+1,)
     overlap = _overlaps(ego, svs)                                              # (K, n)
-    begins = overlap & ~jnp.concatenate([jnp.zeros_like(overlap[:1]), overlap[:-1]])
-    ahead = svs[1:, :, 0] > ego[1:, None, 0]
+    fault = contacts(ego, svs, cfg.dt)
     K = inputs.shape[0]
     nan = jnp.full((), jnp.nan)
     percent = (lambda mask: 100.0 * jnp.mean(mask.astype(float))) if K else (lambda mask: nan)
@@ -129,7 +131,7 @@ def trajectory_metrics(ego, inputs, svs, cfg: PlannerConfig, y_goal, admissible=
         S_min=jnp.min(min_barrier(ego[1:], svs[1:], cfg), initial=jnp.inf),
         d_min=jnp.min(distance, initial=jnp.inf),
         collisions=jnp.sum(jnp.any(overlap, axis=-1)),
-        contacts=jnp.sum(begins), ev_at_fault=jnp.sum(begins & ahead),
+        contacts=jnp.sum(fault.begins), ev_at_fault=jnp.sum(fault.ev_at_fault),
         P_safe=nan if admissible is None else percent(jnp.all(admissible, axis=-1)),
         no_safe=nan if admissible is None else percent(~jnp.any(admissible, axis=-1)),
         L_long=ego[-1, 0] - ego[0, 0],
@@ -166,7 +168,7 @@ def episode_metrics(log) -> dict:
     L_long          px_K - px_0 (m)
     P_LC            % of the K decisions that are not a switch back (`switch_backs`)
     contacts        number of contacts (overlaps that begin) with any SV (int)
-    ev_at_fault     contacts that began with the SV ahead of the EV (int)
+    ev_at_fault     contacts the EV is responsible for (`sim.responsibility`, int)
     no_safe         % of steps at which no candidate is admissible (the fallback is used;
                     NaN without candidates)
     """

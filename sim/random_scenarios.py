@@ -1,11 +1,19 @@
 """Random congested three-lane scenarios with multi-modal SV behaviour, from a `jax.random` key.
 
 Each scenario: the EV at x = 0 in a random lane at a random speed; n SVs, each in a random
-lane, queued along x with random bumper gaps (the EV's lane starts ahead of the EV, the other
-lanes start behind it), random speeds and desired speeds near them. Nobody overlaps at
-t = 0 by construction. Each SV draws its behaviour modes (`sim.behaviour.Behaviour`)
-independently with the rates of `TrafficSettings`; `SETTINGS["idm"]` is the paper's
-IDM-only traffic.
+lane, queued along x (the EV's lane starts ahead of the EV, the other lanes start behind it),
+at random speeds below random desired speeds. A queue starts in the IDM's equilibrium: each
+SV's gap to the one ahead is the gap at which its IDM acceleration is zero (times a random
+factor >= 1; for an SV near its desired speed the gap is capped at 3 s*, and it eases off by
+at most a_max / 9), so nobody brakes at t = 0; the EV starts beyond its RSS distance behind the
+first SV of its lane. Nobody overlaps at t = 0. Each SV draws its behaviour modes
+(`sim.behaviour.Behaviour`) independently with the rates of `TrafficSettings`;
+`SETTINGS["idm"]` is the paper's IDM-only traffic.
+
+Every scenario is avoidable: a drawn candidate is kept only if the EV, braking in its lane
+from t = 0 at `ev_brake` (the planner's emergency limit, `PlannerConfig.a_emergency`) with
+the traffic reacting, is responsible for no contact (`sim.responsibility`); the others are
+rejected and the next candidate drawn (`sample` reports how many).
 
     scenarios = random_scenarios(jax.random.key(0), 1000, SETTINGS["mixed"])   # a batch
     one = scenario_at(scenarios, 17)
@@ -14,17 +22,25 @@ IDM-only traffic.
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
+from jaxpto.config import PlannerConfig
 from jaxpto.geometry import LENGTH
 from jaxpto.precision import in_float64
 from jaxpto.road import LANES
 
 from .behaviour import Behaviour
+from .closed_loop import simulate
+from .drivers import EmergencyBraking
+from .responsibility import ResponsibilityParams, contacts, rss_distance
 from .scenario import DT, Scenario
 from .traffic import IDMParams
+
+_CANDIDATES = 256   # candidates drawn and checked per round
 
 
 @dataclasses.dataclass(frozen=True)
@@ -35,12 +51,13 @@ class TrafficSettings:
     duration         episode length (s).
     ev_speed         the EV's initial speed (m/s).
     ev_gap           bumper gap from the EV to the first SV ahead in its lane (m), on top of
-                     (v_EV - v_SV)^2 / (2 ev_brake), so that no collision is unavoidable.
-    ev_brake         the EV's braking capability assumed for that (m/s^2; the planner's a_min).
+                     the EV's RSS distance behind it (braking at ev_brake).
+    ev_brake         the EV's braking capability (m/s^2) that the gap and the avoidability
+                     check assume: the planner's emergency limit (-PlannerConfig.a_emergency).
     sv_speed         SV initial speeds (m/s).
-    v_des_spread     desired speed = initial speed + uniform(-spread, spread), >= 0 (m/s).
-    headway          bumper gap between consecutive SVs of a lane = s0 + headway * max SV speed
-                     (s; at least safe to stop from the largest closing speed).
+    v_des_spread     desired speed = initial speed + uniform(0, spread) (m/s): nobody starts
+                     above its desired speed (the IDM would brake at once).
+    gap_factor       a queued SV's gap = its IDM equilibrium gap to the one ahead times this.
     rear_start       x of the last SV of the other lanes, behind the EV (m).
     brake, speed_change, lane_change, cut_in: probability that an SV has the mode.
     brake_decel      sudden braking deceleration (m/s^2); brake_duration (s);
@@ -52,10 +69,10 @@ class TrafficSettings:
     duration: float = 20.0
     ev_speed: tuple = (10.0, 15.0)
     ev_gap: tuple = (5.0, 25.0)
-    ev_brake: float = 1.5
+    ev_brake: float = 6.0
     sv_speed: tuple = (6.0, 12.0)
     v_des_spread: float = 1.5
-    headway: tuple = (0.5, 2.0)
+    gap_factor: tuple = (1.0, 1.5)
     rear_start: tuple = (-50.0, -10.0)
     brake: float = 0.0
     speed_change: float = 0.0
@@ -77,28 +94,43 @@ def _uniform(key, shape, bounds):
     return jax.random.uniform(key, shape, minval=bounds[0], maxval=bounds[1])
 
 
+def equilibrium_gap(v, v_des, v_leader, p: IDMParams = IDMParams()):
+    """The bumper gap (m) at which the IDM acceleration of a vehicle at speed v (desired
+    v_des) behind one at v_leader is zero, s*(v, v - v_leader) / sqrt(1 - (v / v_des)^delta),
+    the free-road factor capped at 3 (a vehicle near its desired speed gets 3 s*)."""
+    s_star = p.s0 + jnp.maximum(0.0, v * p.T + v * (v - v_leader) / (2.0 * jnp.sqrt(p.a_max * p.b)))
+    free = 1.0 - (v / jnp.maximum(v_des, 1e-9)) ** p.delta
+    return s_star / jnp.sqrt(jnp.maximum(free, 1.0 / 9.0))
+
+
 def _sample(key, s: TrafficSettings) -> Scenario:
-    """One random scenario (traced: built from tracers, it is not validated here)."""
+    """One random candidate scenario (traced: built from tracers, it is not validated here)."""
     n, lanes = s.n_svs, jnp.asarray(LANES)
     k = iter(jax.random.split(key, 20))   # more than enough draws
     ev_lane = jax.random.randint(next(k), (), 0, lanes.size)
     lane = jax.random.randint(next(k), (n,), 0, lanes.size)
-    gap = IDMParams().s0 + _uniform(next(k), (n,), s.headway) * s.sv_speed[1]
-    step = LENGTH + gap                                              # centre-to-centre spacing
     vx = _uniform(next(k), (n,), s.sv_speed)
+    v_des = vx + _uniform(next(k), (n,), (0.0, s.v_des_spread))
     ev_speed = _uniform(next(k), (), s.ev_speed)
-    # queue starts: ahead of the EV in its lane (beyond the gap the EV needs to slow down
-    # to the first SV's speed), behind it in the others
+    # a lane's SVs queue in index order, each behind the next one of its lane (its leader)
+    same = lane[:, None] == lane[None, :]
+    later = jnp.arange(n)[None, :] > jnp.arange(n)[:, None]
+    ahead = same & later
+    first = ahead & (jnp.cumsum(ahead, axis=1) == 1)                  # the next SV of its lane
+    v_leader = jnp.where(jnp.any(ahead, axis=1), jnp.sum(jnp.where(first, vx[None, :], 0.0), axis=1), vx)
+    gap = equilibrium_gap(vx, v_des, v_leader) * _uniform(next(k), (n,), s.gap_factor)
+    step = LENGTH + gap                                              # centre-to-centre spacing
+    # queue starts: ahead of the EV in its lane (beyond its RSS distance to the first SV),
+    # behind it in the others
     mine = lane == ev_lane
     first_speed = jnp.sum(jnp.where(mine & (jnp.cumsum(mine) == 1), vx, 0.0))   # 0 if none
-    closing = jnp.where(jnp.any(mine), jnp.maximum(ev_speed - first_speed, 0.0), 0.0)
-    ev_start = LENGTH + _uniform(next(k), (), s.ev_gap) + closing ** 2 / (2.0 * s.ev_brake)
+    rss = rss_distance(ev_speed, first_speed, ResponsibilityParams(braking=s.ev_brake))
+    ev_start = LENGTH + _uniform(next(k), (), s.ev_gap) + jnp.where(jnp.any(mine), rss, 0.0)
     start = jnp.where(jnp.arange(lanes.size) == ev_lane, ev_start,
                       _uniform(next(k), (lanes.size,), s.rear_start))
     in_lane = lane[:, None] == jnp.arange(lanes.size)               # (n, lanes)
     before = jnp.cumsum(jnp.where(in_lane, step[:, None], 0.0), axis=0) - jnp.where(in_lane, step[:, None], 0.0)
     ox = start[lane] + jnp.sum(jnp.where(in_lane, before, 0.0), axis=1)
-    v_des = jnp.maximum(vx + _uniform(next(k), (n,), (-s.v_des_spread, s.v_des_spread)), 0.0)
     svs = jnp.stack([ox, lanes[lane], vx, jnp.zeros(n)], axis=1)
     ego = jnp.array([0.0, 0.0, 0.0, 0.0, 0.0]).at[1].set(lanes[ev_lane]).at[3].set(ev_speed)
     has = {mode: jax.random.bernoulli(next(k), getattr(s, mode), (n,))
@@ -113,22 +145,64 @@ def _sample(key, s: TrafficSettings) -> Scenario:
     return Scenario(ego, svs, v_des, s.duration, DT, behaviour)
 
 
-_sample_batch = jax.jit(jax.vmap(_sample, in_axes=(0, None)), static_argnums=1)
+def avoidable(scenario: Scenario, ev_brake: float = 6.0):
+    """Whether the EV, braking in its lane from t = 0 at ev_brake (m/s^2) down to standstill
+    while the traffic reacts, is responsible for no contact: () bool. Traceable (vmap it)."""
+    braking = EmergencyBraking(PlannerConfig(a_emergency=-ev_brake))
+    rollout = simulate(scenario, braking)
+    return ~jnp.any(contacts(rollout.ego, rollout.svs, scenario.dt,
+                             ResponsibilityParams(braking=ev_brake)).ev_at_fault)
+
+
+@jax.jit
+def _indexed_keys(key, first):
+    return jax.vmap(lambda i: jax.random.fold_in(key, i))(first + jnp.arange(_CANDIDATES))
+
+
+_candidates = jax.jit(jax.vmap(lambda key, s: (lambda c: (c, avoidable(c, s.ev_brake)))(_sample(key, s)),
+                               in_axes=(0, None)), static_argnums=1)
+
+
+class Sampled(NamedTuple):
+    """scenarios: the batch; candidates: how many were drawn; rejected: how many of them were
+    not avoidable."""
+
+    scenarios: Scenario
+    candidates: int
+    rejected: int
 
 
 @in_float64
-def random_scenarios(key, n_scenarios: int, settings: TrafficSettings = TrafficSettings()) -> Scenario:
-    """n_scenarios random scenarios as one batched Scenario (a leading axis on every array).
+def sample(key, n_scenarios: int, settings: TrafficSettings = TrafficSettings()) -> Sampled:
+    """n_scenarios avoidable random scenarios as one batched Scenario (a leading axis on every
+    array), and how many candidates were drawn and rejected to find them.
 
-    key: a `jax.random` key (`jax.random.key(seed)`); the same key gives the same scenarios,
-    and scenario i depends only on (key, i), not on n_scenarios.
+    key: a `jax.random` key (`jax.random.key(seed)`). Candidate i is drawn from (key, i); the
+    scenarios are the avoidable candidates in order, so the same key gives the same
+    scenarios and a larger batch begins with a smaller one.
     """
     if not isinstance(settings, TrafficSettings):
         raise ValueError(f"settings must be a sim.TrafficSettings, got {type(settings).__name__}")
     if int(n_scenarios) < 1 or settings.n_svs < 0:
         raise ValueError(f"need n_scenarios >= 1 and n_svs >= 0, got {n_scenarios}, {settings.n_svs}")
-    keys = jax.vmap(lambda i: jax.random.fold_in(key, i))(jnp.arange(int(n_scenarios)))
-    return _sample_batch(keys, settings)
+    kept, drawn = [], 0
+    while sum(len(np.flatnonzero(ok)) for _, ok in kept) < int(n_scenarios):
+        batch, ok = jax.device_get(_candidates(_indexed_keys(key, drawn), settings))
+        kept.append((batch, np.asarray(ok)))
+        drawn += _CANDIDATES
+        if drawn >= 100 * int(n_scenarios) and not any(np.any(ok) for _, ok in kept):
+            raise ValueError("no avoidable scenario among the first candidates: check the settings")
+    index = np.concatenate([np.flatnonzero(ok) + i * _CANDIDATES for i, (_, ok) in enumerate(kept)])
+    last = int(index[int(n_scenarios) - 1])               # the last candidate used
+    leaves = jax.tree.map(lambda *a: np.concatenate(a), *[b for b, _ in kept])
+    scenarios = jax.tree.map(lambda a: a[index[:int(n_scenarios)]], leaves)
+    rejected = (last + 1) - int(n_scenarios)
+    return Sampled(scenarios, last + 1, rejected)
+
+
+def random_scenarios(key, n_scenarios: int, settings: TrafficSettings = TrafficSettings()) -> Scenario:
+    """n_scenarios avoidable random scenarios as one batched Scenario (`sample`)."""
+    return sample(key, n_scenarios, settings).scenarios
 
 
 def scenario_at(batch: Scenario, i: int) -> Scenario:

@@ -29,7 +29,7 @@ def summarise(metrics: dict) -> dict:
     """Rates and distributions over the episodes of one planner and one traffic setting.
 
     collision: episodes with at least one footprint contact; ev_at_fault: episodes with a
-    contact the EV is at fault for (the SV was ahead when it began); each a dict of k, n,
+    contact the EV is responsible for (`sim.responsibility`); each a dict of k, n,
     rate and its 95 % Wilson interval (ci). no_safe: mean % of steps with no admissible
     candidate, and no_safe_episodes the share of episodes with such a step; failed: mean %
     of failed candidate solves (these three NaN for a policy without candidates). For each of DISTRIBUTIONS: median, p5, p95.

@@ -11,7 +11,8 @@ Conventions (SPEC §2-§4), N = cfg.horizon:
     mask: [M]    bool, False = not perceived (contributes exactly zero)
     y_goal: lateral goal (m), v_ref: speed reference (m/s, default cfg.v_goal)
 
-Public API: ``default_params``, ``rk4_step``, ``rollout``, ``ocp_cost``,
+Public API: ``default_params``, ``rk4_step``, ``rollout``, ``ocp_cost``, ``separation_g``,
+``separation_violation``,
 ``max_violation``, ``IpoptOCP`` (``solve``, ``solve_multistart``).
 """
 
@@ -35,6 +36,8 @@ _DEFAULTS = dict(
     v_min=0.0, v_max=24.0, theta_max=0.227, omega_max=5.0,
     py_min=-10.5, py_max=-1.5,
     a_min=-1.5, a_max=3.0, omega_dot_max=2.0,
+    # the safe formulation's separation constraints (README "The safe formulation")
+    car_length=5.6, car_width=2.0, separation_margin=0.25, rss_braking=6.0, rss_reaction=0.1,
 )
 
 
@@ -136,6 +139,48 @@ def max_violation(cfg, x, u, x0) -> float:
     return float(max(max(defects), bnd))
 
 
+# ----------------------------------------------------------------------------- separation
+_P, _EPS = 8, 1e-6     # the super-ellipse's exponent; |t| is sqrt(t^2 + eps^2), as specified
+
+
+def separation_g(cfg, x, sv, side, ops):
+    """The separation constraint's g >= 0 (README "The safe formulation") of the EV state x
+    against the SV sv = [ox, oy, vx, vy] (its position at that time) on `side` (+1: the SV
+    leads, the EV needs its braking gap behind it; -1: the SV follows in another lane and needs
+    its gap behind the EV; 0: the footprints alone); ops: numpy or casadi (cos, sin, sqrt).
+
+    The EV's centre must stay outside the Minkowski sum of the footprints (a box of
+    half-sizes L/2 + ex, W/2 + ey, ex, ey the rotated EV's half-extents, plus the margin),
+    lengthened on the EV's side by the RSS gap max(0, v_r rho + (v_r^2 - v_f^2) / (2 b)),
+    measured by the super-ellipse through the box's corners."""
+    absf = lambda t: ops.sqrt(t * t + _EPS ** 2)
+    L, W, m = cfg.car_length, cfg.car_width, cfg.separation_margin
+    c, s = absf(ops.cos(x[2])), absf(ops.sin(x[2]))
+    half_x = L / 2 * c + W / 2 * s + L / 2 + m
+    half_y = L / 2 * s + W / 2 * c + W / 2 + m
+    v_ev = x[3] * ops.cos(x[2])
+    rear, front = (v_ev, sv[2]) if side > 0 else (sv[2], v_ev)
+    raw = rear * cfg.rss_reaction + (rear * rear - front * front) / (2 * cfg.rss_braking)
+    gap = 0.5 * (raw + absf(raw)) if side != 0 else 0.0
+    centre = -0.5 * gap if side > 0 else 0.5 * gap
+    scale = 2.0 ** (1.0 / _P)
+    u = (x[0] - sv[0] - centre) / (scale * (half_x + 0.5 * gap))
+    w = (x[1] - sv[1]) / (scale * half_y)
+    return (u ** _P + w ** _P + _EPS) ** (1.0 / _P) - 1.0
+
+
+def separation_violation(cfg, x, separation) -> float:
+    """max(0, -g) over x_1..x_N against separation = (svs (S, 4) at t = 0, side (S,)), each SV
+    predicted at constant velocity."""
+    x = np.asarray(x, np.float64)
+    worst = 0.0
+    for sv, side in zip(*separation):
+        for k in range(1, x.shape[0]):
+            at = np.array([sv[0] + k * cfg.dt * sv[2], sv[1] + k * cfg.dt * sv[3], sv[2], sv[3]])
+            worst = max(worst, -separation_g(cfg, x[k], at, side, np))
+    return float(worst)
+
+
 # ----------------------------------------------------------------------------- NLP
 class IpoptOCP:
     """The OCP of SPEC §4 as a CasADi ``nlpsol`` (IPOPT), built once per (cfg, n_sv).
@@ -154,8 +199,9 @@ class IpoptOCP:
 
     def __init__(self, cfg, n_sv: int = 3, print_level: int = 0, tol: float = 1e-10,
                  max_iter: int = 3000, obj_scale: float = 1e-6,
-                 extra_options: dict | None = None):
+                 extra_options: dict | None = None, separation_sides: tuple = ()):
         self.cfg, self.n_sv, self.N = cfg, int(n_sv), int(cfg.horizon)
+        self.sides = tuple(separation_sides)     # the separation SVs' sides (see separation_g)
         N, M = self.N, self.n_sv
         X = ca.SX.sym("X", NX, N + 1)
         U = ca.SX.sym("U", NU, N)
@@ -185,10 +231,19 @@ class IpoptOCP:
         g = [X[:, 0] - p_x0]
         for k in range(N):
             g.append(_rk4(X[:, k], U[:, k], cfg.dt, ca.cos, ca.sin, stack) - X[:, k + 1])
+        # the separation constraints g >= 0 on x_1..x_N, each SV at constant velocity
+        p_sep = ca.SX.sym("separation", 4, len(self.sides))
+        for k in range(1, N + 1):
+            for i, side in enumerate(self.sides):
+                at = ca.vertcat(p_sep[0, i] + k * cfg.dt * p_sep[2, i], p_sep[1, i] + k * cfg.dt * p_sep[3, i],
+                                p_sep[2, i], p_sep[3, i])
+                g.append(separation_g(cfg, X[:, k], at, side, ca))
+        self._lbg = np.r_[np.zeros(NX * (N + 1)), np.zeros(N * len(self.sides))]
+        self._ubg = np.r_[np.zeros(NX * (N + 1)), np.full(N * len(self.sides), np.inf)]
 
         # interleave [x_0, u_0, x_1, ...] so the KKT matrix is banded
         w = ca.vertcat(*[ca.vertcat(X[:, k], U[:, k]) for k in range(N)], X[:, N])
-        p = ca.vertcat(p_x0, ca.vec(p_sv), p_mask, p_yg, p_vr)
+        p = ca.vertcat(p_x0, ca.vec(p_sv), p_mask, p_yg, p_vr, ca.vec(p_sep))
         opts = {
             "print_time": False,
             "ipopt": {
@@ -230,7 +285,7 @@ class IpoptOCP:
         U = np.zeros((self.N, NU))
         return rollout(self.cfg, x0, U), U
 
-    def _params(self, x0, svs, mask, y_goal, v_ref):
+    def _params(self, x0, svs, mask, y_goal, v_ref, separation_svs=None):
         M = self.n_sv
         svs = np.asarray(svs, np.float64).reshape(-1, 4)
         mask = np.asarray(mask, bool).reshape(-1)
@@ -240,23 +295,28 @@ class IpoptOCP:
         if not np.all(np.isfinite(svs)):
             raise ValueError("perceived SVs must be finite")
         v_ref = self.cfg.v_goal if v_ref is None else float(v_ref)
+        sep = np.zeros((len(self.sides), 4)) if separation_svs is None else np.asarray(separation_svs, np.float64)
+        if sep.shape != (len(self.sides), 4):
+            raise ValueError(f"separation_svs must be ({len(self.sides)}, 4), got {sep.shape}")
         p = np.concatenate([np.asarray(x0, np.float64), svs.reshape(-1),
-                            mask.astype(np.float64), [float(y_goal), v_ref]])
+                            mask.astype(np.float64), [float(y_goal), v_ref], sep.reshape(-1)])
         return p, svs, mask, v_ref
 
-    def solve(self, x0, svs, mask, y_goal, v_ref=None, init=None) -> dict:
-        """Solve from ``init`` = (X [N+1, 5], U [N, 2]) (default: ``default_init(x0)``).
+    def solve(self, x0, svs, mask, y_goal, v_ref=None, init=None, separation_svs=None) -> dict:
+        """Solve from ``init`` = (X [N+1, 5], U [N, 2]) (default: ``default_init(x0)``);
+        separation_svs (S, 4): the SVs kept apart by the separation constraints (at t = 0, on
+        the constructor's sides).
 
         Returns dict(x [N+1, 5], u [N, 2], cost (numpy ``ocp_cost``), success, status
         (IPOPT return status), iterations, solve_time (s, nlpsol call only),
-        violation (``max_violation``)).
+        violation (``max_violation``, with the separation's)).
         """
         x0 = np.asarray(x0, np.float64).reshape(NX)
-        p, svs, mask, v_ref = self._params(x0, svs, mask, y_goal, v_ref)
+        p, svs, mask, v_ref = self._params(x0, svs, mask, y_goal, v_ref, separation_svs)
         X0, U0 = self.default_init(x0) if init is None else init
         w0 = self._pack(np.asarray(X0, np.float64), np.asarray(U0, np.float64))
         t = time.perf_counter()
-        r = self._solver(x0=w0, p=p, lbx=self._lbw, ubx=self._ubw, lbg=0.0, ubg=0.0)
+        r = self._solver(x0=w0, p=p, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg)
         solve_time = time.perf_counter() - t
         st = self._solver.stats()
         X, U = self._unpack(r["x"])
@@ -268,17 +328,19 @@ class IpoptOCP:
             status=str(st["return_status"]),
             iterations=int(st["iter_count"]),
             solve_time=solve_time,
-            violation=max_violation(self.cfg, X, U, x0),
+            violation=max(max_violation(self.cfg, X, U, x0),
+                          separation_violation(self.cfg, X, (np.zeros((0, 4)) if separation_svs is None
+                                                             else np.asarray(separation_svs), self.sides))),
         )
 
-    def solve_multistart(self, x0, svs, mask, y_goal, v_ref=None, inits=()):
+    def solve_multistart(self, x0, svs, mask, y_goal, v_ref=None, inits=(), separation_svs=None):
         """Solve from the default init and every (X, U) in ``inits``.
 
         Returns (best, all): best = the successful solution of lowest cost (if none
         succeeded, the lowest-cost one, with success False); all = list in order
         [default, *inits].
         """
-        sols = [self.solve(x0, svs, mask, y_goal, v_ref)]
-        sols += [self.solve(x0, svs, mask, y_goal, v_ref, init=i) for i in inits]
+        sols = [self.solve(x0, svs, mask, y_goal, v_ref, separation_svs=separation_svs)]
+        sols += [self.solve(x0, svs, mask, y_goal, v_ref, init=i, separation_svs=separation_svs) for i in inits]
         ok = [s for s in sols if s["success"]] or sols
         return min(ok, key=lambda s: s["cost"]), sols

@@ -24,7 +24,7 @@ SHORT = dataclasses.replace(SETTINGS["mixed"], duration=2.0, n_svs=3)   # test_c
 
 @pytest.fixture(scope="module")
 def planner():
-    return jaxpto.Planner(jaxpto.PlannerConfig(horizon=20), "pto3")
+    return jaxpto.Planner(jaxpto.PlannerConfig.reproduction(horizon=20), "pto3")
 
 
 @pytest.fixture(scope="module")
@@ -82,7 +82,7 @@ def test_sharded_over_two_devices_equals_one_device():
         from sim.random_scenarios import SETTINGS, random_scenarios
         assert jax.device_count() == 2
         scenarios = random_scenarios(jax.random.key(5), 5, dataclasses.replace(SETTINGS["mixed"], duration=3.0, n_svs=6))
-        driver = sim.driver("idm-mobil", jaxpto.PlannerConfig())
+        driver = sim.driver("idm-mobil", jaxpto.PlannerConfig.reproduction())
         two = run_batch(scenarios, driver, chunk_size=4, progress=False)
         one = run_batch(scenarios, driver, chunk_size=4, devices=jax.devices()[:1], progress=False)
         assert (two.n_devices, one.n_devices) == (2, 1)
@@ -116,7 +116,7 @@ def test_two_processes_equal_one(tmp_path):
     run = multi["runs"]["idm-mobil/mixed"]
     assert run["n_processes"] == 2 and run["n_devices"] == 2
     scenarios = random_scenarios(jax.random.key(2), 3, dataclasses.replace(SETTINGS["mixed"], duration=3.0, n_svs=6))
-    here = run_batch(scenarios, sim.driver("idm-mobil", jaxpto.PlannerConfig()), progress=False)
+    here = run_batch(scenarios, sim.driver("idm-mobil", jaxpto.PlannerConfig.reproduction()), progress=False)
     for name, values in multi["episodes"]["idm-mobil/mixed"].items():
         np.testing.assert_array_equal(values, here.metrics[name], err_msg=name)
 

@@ -9,13 +9,13 @@ import sim
 from reference_ipopt import rk4_step as reference_rk4
 from sim.metrics import collision_steps
 
-SHORT_CFG = jaxpto.PlannerConfig(horizon=20)
+SHORT_CFG = jaxpto.PlannerConfig.reproduction(horizon=20)
 
 
 @pytest.fixture(scope="module")
 def paper_runs():
     """The paper's scenario with the three planners, default preset."""
-    cfg = jaxpto.PlannerConfig()
+    cfg = jaxpto.PlannerConfig.reproduction()
     logs = {name: sim.run_episode(sim.paper_scenario(), jaxpto.Planner(cfg, name), time_steps=False)
             for name in ("pto1", "pto3", "pto6")}
     return logs, {name: sim.episode_metrics(log) for name, log in logs.items()}
@@ -51,7 +51,7 @@ def test_paper_behaviour(paper_runs):
 
 def test_ev_stays_within_bounds_and_inputs_are_admissible(paper_runs):
     logs, _ = paper_runs
-    cfg = jaxpto.PlannerConfig()
+    cfg = jaxpto.PlannerConfig.reproduction()
     for log in logs.values():
         py, theta, v = log.ego[:, 1], log.ego[:, 2], log.ego[:, 3]
         assert np.all((py >= cfg.py_min - 1e-6) & (py <= cfg.py_max + 1e-6))

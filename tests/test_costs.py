@@ -13,7 +13,7 @@ from jaxpto.costs import (OCPParams, barrier, objective, quadratic_model, safety
 from jaxpto.model import predict_svs
 from reference_ipopt import default_params, ocp_cost
 
-CFG = jaxpto.PlannerConfig(horizon=20)
+CFG = jaxpto.PlannerConfig.reproduction(horizon=20)
 
 
 def test_barrier_on_the_ellipse_is_zero():

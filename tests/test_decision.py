@@ -10,7 +10,7 @@ from jaxpto.road import lane_index, nearest_lane_centre
 from jaxpto.decision import decide, normalise, sub_costs
 from jaxpto.model import predict_svs
 
-CFG = jaxpto.PlannerConfig(horizon=10, n_c=4)
+CFG = jaxpto.PlannerConfig.reproduction(horizon=10, n_c=4)
 
 
 def test_candidate_sets():

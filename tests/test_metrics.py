@@ -24,7 +24,7 @@ class Case(NamedTuple):
     svs: np.ndarray            # (K+1, n, 4)
     admissible: Optional[np.ndarray]   # (K, B), None: a policy without candidates
     y_goal: np.ndarray         # (K,)
-    cfg: jaxpto.PlannerConfig = jaxpto.PlannerConfig()
+    cfg: jaxpto.PlannerConfig = jaxpto.PlannerConfig.reproduction()
 
 
 def make_log(K=10, speed=15.0, svs=None, **fields):
@@ -174,7 +174,7 @@ def test_collision_of_a_rotated_ev():
 def test_s_min_of_one_sv(offset, ell, h):
     # EV at 10 m/s from (0, -6); the SV moves with it at a fixed offset
     K = 5
-    log = make_log(K=K, speed=10.0, cfg=jaxpto.PlannerConfig(ell_a=ell[0], ell_b=ell[1]))
+    log = make_log(K=K, speed=10.0, cfg=jaxpto.PlannerConfig.reproduction(ell_a=ell[0], ell_b=ell[1]))
     svs = np.zeros((K + 1, 1, 4))
     svs[:, 0, 0] = log.ego[:, 0] + offset[0]
     svs[:, 0, 1] = -6.0 + offset[1]
@@ -191,7 +191,7 @@ def test_s_min_uses_only_the_perceived_svs():
     svs = np.array([[x, -6.0 + y, 0.0, 0.0] for x, y in offsets])
     log = make_log(K=3, speed=0.0, svs=svs)
     assert metrics(log)["S_min"] == pytest.approx(1.25)
-    assert metrics(log._replace(cfg=jaxpto.PlannerConfig(n_perceived=4)))["S_min"] == pytest.approx(7.0 / 9.0)
+    assert metrics(log._replace(cfg=jaxpto.PlannerConfig.reproduction(n_perceived=4)))["S_min"] == pytest.approx(7.0 / 9.0)
     assert metrics(log)["d_min"] == pytest.approx(3.0)
 
 

@@ -20,7 +20,7 @@ from ocp_problems import problems
 from reference_ipopt import IpoptOCP, default_params, max_violation
 
 PROBLEMS = problems()
-PRESETS = {"default": jaxpto.PlannerConfig(), "paper": jaxpto.PlannerConfig.paper()}
+PRESETS = {"default": jaxpto.PlannerConfig.reproduction(), "paper": jaxpto.PlannerConfig.paper()}
 
 
 @pytest.fixture(scope="module", params=list(PRESETS))

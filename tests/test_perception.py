@@ -39,7 +39,7 @@ def test_perceive_takes_the_nearest_valid_svs(n, seed):
 def test_valid_must_match_the_svs():
     """`valid=` marks real rows of a padded array (solve_ocp's padding test: tests/test_ocp.py);
     a mask of the wrong shape is rejected before anything is compiled."""
-    planner = jaxpto.Planner(jaxpto.PlannerConfig(), "pto1")
+    planner = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto1")
     padded = np.array([[30.0, -6.0, 9.0, 0.0], [20.0, -2.0, 10.0, 0.0], [13.0, -6.0, 14.0, 0.0], [0.0] * 4])
     with pytest.raises(ValueError, match=r"valid must have shape \(4,\)"):
         planner.step(planner.init(X), X, padded, valid=np.array([True, True, False]))

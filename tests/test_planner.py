@@ -21,7 +21,7 @@ SVS = np.array([[25.0, -6.0, 9.0, 0.0], [10.0, -2.0, 12.0, 0.0], [-8.0, -10.0, 1
 
 @pytest.fixture(scope="module")
 def pto3():
-    return jaxpto.Planner(jaxpto.PlannerConfig(), "pto3")
+    return jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto3")
 
 
 @pytest.fixture(scope="module")
@@ -55,7 +55,7 @@ def test_memory_is_the_shifted_plan(pto3, first_step):
     for b in range(pto3.n_candidates):
         np.testing.assert_allclose(memory.x[b, -1], reference_rk4(cfg, plan.x[b, -1], plan.u[b, -1]),
                                    rtol=1e-12, atol=1e-12)
-    assert all(np.all(np.isfinite(y)) for y in memory.multipliers)
+    assert all(np.all(np.isfinite(y)) for y in jax.tree.leaves(memory.multipliers))
 
 
 def test_shift_multipliers_moves_every_stage_one_step():
@@ -110,7 +110,7 @@ def test_step_fn_in_scan_equals_python_loop_without_recompiling(pto3):
 
 
 def test_real_time_mode_does_one_iteration():
-    rti = jaxpto.Planner(jaxpto.PlannerConfig(), "pto1", options=jaxpto.SolverOptions.real_time())
+    rti = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto1", options=jaxpto.SolverOptions.real_time())
     plan, _ = rti.step(rti.init(X0), X0, SVS)
     assert int(plan.iterations[0]) == 1 and np.all(np.isfinite(plan.x))
 
@@ -202,8 +202,15 @@ def test_invalid_configuration_raises(make, match):
 
 
 def test_presets():
-    paper, default = jaxpto.PlannerConfig.paper(), jaxpto.PlannerConfig()
-    assert paper.safety_lambda == 5.0 and default.safety_lambda == 5e5
-    assert paper.replace(safety_lambda=5e5) == default and hash(paper.replace(safety_lambda=5e5)) == hash(default)
+    paper, reproduction, default = jaxpto.PlannerConfig.paper(), jaxpto.PlannerConfig.reproduction(), jaxpto.PlannerConfig()
+    assert (paper.safety_lambda, paper.safety) == (5.0, "paper")
+    assert (reproduction.safety_lambda, reproduction.safety) == (5e5, "paper")
+    assert (default.safety_lambda, default.safety) == (5e5, "safe")
+    assert paper.replace(safety_lambda=5e5) == reproduction and hash(paper.replace(safety_lambda=5e5)) == hash(reproduction)
+    assert reproduction.replace(safety="safe") == default
+    with pytest.raises(ValueError, match="safety must be"):
+        jaxpto.PlannerConfig(safety="careful")
+    with pytest.raises(ValueError, match="a_emergency"):
+        jaxpto.PlannerConfig(a_emergency=-1.0)
     with pytest.raises(Exception):
         default.horizon = 3                                # frozen

@@ -24,7 +24,7 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 @pytest.fixture(scope="module")
 def log():
     return sim.run_episode(sim.Scenario(**SCENARIO),
-                           jaxpto.Planner(jaxpto.PlannerConfig(horizon=20), "pto3"), time_steps=False)
+                           jaxpto.Planner(jaxpto.PlannerConfig.reproduction(horizon=20), "pto3"), time_steps=False)
 
 
 @pytest.fixture

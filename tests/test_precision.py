@@ -22,12 +22,12 @@ CHECK = textwrap.dedent(f"""
     import jax, jax.numpy as jnp, numpy as np
     import jaxpto, sim
     out = {{"x64_after_import": bool(jax.config.jax_enable_x64)}}
-    planner = jaxpto.Planner(jaxpto.PlannerConfig(horizon=20), "pto3")
+    planner = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(horizon=20), "pto3")
     x0, svs = np.array({X0.tolist()}), np.array({SVS.tolist()})
     memory = planner.init(x0)
     out["memory_dtype"] = str(memory.x.dtype)
     scenario = sim.Scenario(**{SCENARIO!r})
-    driver = sim.driver("idm-mobil", jaxpto.PlannerConfig())
+    driver = sim.driver("idm-mobil", jaxpto.PlannerConfig.reproduction())
     log = sim.run_episode(scenario, driver, time_steps=False)
     out["episode_dtype"], out["ego"] = str(log.ego.dtype), log.ego.tolist()
     out["x64_after_calls"] = bool(jax.config.jax_enable_x64)
@@ -56,6 +56,6 @@ def test_float64_without_changing_the_process_default():
         assert message is not None and "float64" in message and "jaxpto.float64()" in message, name
     # the entry points compute the same numbers as this 64-bit process (every entry point
     # enters the same scope, `precision.in_float64`)
-    log = sim.run_episode(sim.Scenario(**SCENARIO), sim.driver("idm-mobil", jaxpto.PlannerConfig()), time_steps=False)
+    log = sim.run_episode(sim.Scenario(**SCENARIO), sim.driver("idm-mobil", jaxpto.PlannerConfig.reproduction()), time_steps=False)
     np.testing.assert_array_equal(off["ego"], log.ego)
     np.testing.assert_array_equal(off["scoped_ego"], log.ego)     # a traceable piece inside the scope

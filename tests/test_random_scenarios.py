@@ -8,7 +8,8 @@ import pytest
 
 from sim.behaviour import LANES, Behaviour
 from jaxpto.geometry import LENGTH
-from sim.random_scenarios import SETTINGS, TrafficSettings, random_scenarios, scenario_at
+from sim.random_scenarios import SETTINGS, TrafficSettings, avoidable, random_scenarios, sample, scenario_at
+from sim.scenario import Scenario
 
 
 @pytest.fixture(scope="module")
@@ -52,15 +53,57 @@ def test_idm_setting_has_every_mode_off():
                                       np.broadcast_to(np.asarray(getattr(off, name)), (5, 12)))
 
 
-def test_the_ev_can_always_brake_in_time(mixed):
-    # the first SV ahead in the EV's lane: bumper gap >= what braking at 1.5 m/s^2 to its speed takes
+def test_the_ev_starts_beyond_its_braking_distance(mixed):
+    # the first SV ahead in the EV's lane: bumper gap >= the EV's RSS distance behind it
+    # (reaction 0.1 s, both braking at ev_brake) + the smallest extra gap
     s = SETTINGS["mixed"]
     for ego, svs in zip(np.asarray(mixed.ego), np.asarray(mixed.svs)):
         mine = svs[svs[:, 1] == ego[1]]
         if len(mine):
             first = mine[np.argmin(mine[:, 0])]
             gap = first[0] - ego[0] - LENGTH
-            assert gap >= s.ev_gap[0] + max(ego[3] - first[2], 0.0) ** 2 / (2 * s.ev_brake) - 1e-9
+            rss = max(0.0, 0.1 * ego[3] + (ego[3] ** 2 - first[2] ** 2) / (2 * s.ev_brake))
+            assert gap >= s.ev_gap[0] + rss - 1e-9
+
+
+def test_queues_start_at_rest_with_the_idm():
+    """No SV brakes at t = 0: each queued SV's IDM acceleration behind its leader is >= 0, or,
+    for one so near its desired speed that its equilibrium gap is capped at 3 s*, at most
+    a_max / 9 of easing off."""
+    from sim.traffic import IDMParams
+    scenarios = random_scenarios(jax.random.key(5), 50, SETTINGS["idm"])
+    p = IDMParams()
+    for svs, v_des in zip(np.asarray(scenarios.svs), np.asarray(scenarios.sv_v_des)):
+        for i, (ox, oy, v, _) in enumerate(svs):
+            ahead = [j for j in range(len(svs)) if svs[j, 1] == oy and svs[j, 0] > ox]
+            if not ahead:
+                continue
+            lead = min(ahead, key=lambda j: svs[j, 0])
+            gap = svs[lead, 0] - ox - LENGTH
+            s_star = p.s0 + max(0.0, v * p.T + v * (v - svs[lead, 2]) / (2 * np.sqrt(p.a_max * p.b)))
+            accel = p.a_max * (1 - (v / v_des[i]) ** p.delta - (s_star / gap) ** 2)
+            assert accel >= -p.a_max / 9 - 1e-9, (i, accel)
+
+
+def scenario(gap):
+    """The EV at 15 m/s, a stopped car `gap` m (bumper to bumper) ahead in its lane."""
+    return Scenario(ego=[0.0, -6.0, 0.0, 15.0, 0.0], svs=[[gap + LENGTH, -6.0, 0.0, 0.0]], sv_v_des=[0.0],
+                    duration=5.0)
+
+
+def test_avoidability_check_rejects_what_braking_cannot_avoid():
+    """Braking at 6 m/s^2 from 15 m/s takes 18.75 m (+ 1.5 m of reaction is not needed: the
+    check brakes from t = 0): a stopped car 10 m ahead is hit, one 25 m ahead is not."""
+    assert not bool(avoidable(scenario(10.0)))
+    assert bool(avoidable(scenario(25.0)))
+
+
+def test_sample_reports_its_rejections():
+    tight = dataclasses.replace(SETTINGS["mixed"], ev_gap=(-20.0, -10.0))    # the EV starts too close
+    drawn = sample(jax.random.key(0), 20, tight)
+    assert drawn.rejected > 0 and drawn.candidates == 20 + drawn.rejected
+    fair = sample(jax.random.key(0), 20, SETTINGS["idm"])
+    assert fair.candidates == 20 + fair.rejected
 
 
 def test_bad_settings():

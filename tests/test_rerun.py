@@ -80,7 +80,7 @@ def rgba(packed) -> np.ndarray:
 @pytest.fixture(scope="module")
 def log():
     log = sim.run_episode(sim.Scenario(**SCENARIO),
-                          jaxpto.Planner(jaxpto.PlannerConfig(horizon=20), "pto3"), time_steps=False)
+                          jaxpto.Planner(jaxpto.PlannerConfig.reproduction(horizon=20), "pto3"), time_steps=False)
     # stand-ins: measured step times (timing the steps would compile the step again), and
     # some unchosen candidates marked inadmissible (rare in a real episode: x_1 inside an
     # SV's ellipse), so that both kinds of paths are drawn
@@ -277,9 +277,10 @@ def synthetic_log(K=200, B=6, N=50, n=9, M=3) -> EpisodeLog:
         admissible=(rng.random((K, B)) > 0.2) | (np.arange(B) == 0), score=rng.random((K, B)),
         sub_costs=rng.random((K, B, 4)), min_h=rng.random((K, B)), no_safe_candidate=np.zeros(K, bool),
         perceived=np.zeros((K, M, 4)), perceived_mask=np.ones((K, M), bool),
-        perceived_index=np.tile(np.arange(M), (K, 1)))
+        perceived_index=np.tile(np.arange(M), (K, 1)), separation=np.zeros((K, B)),
+        fail_safe=np.zeros(K, bool), fail_safe_x=plan_x[:, 0], fail_safe_clear=np.zeros(K, bool))
     return EpisodeLog(ego=ego, svs=svs, inputs=plan.u0, info=plan,
-                      policy=jaxpto.Planner(jaxpto.PlannerConfig(), "pto6").policy(),
+                      policy=jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto6").policy(),
                       solve_times=np.full(K, 0.03), episode_wall_s=0.0, compile_s=0.0)
 
 
@@ -292,7 +293,7 @@ def test_full_size_episode_logs():
 
 
 def test_a_baseline_driver_logs_its_scene_and_plots_without_candidates(tmp_path):
-    log = sim.run_episode(sim.Scenario(**SCENARIO), sim.driver("idm-mobil", jaxpto.PlannerConfig(horizon=20)),
+    log = sim.run_episode(sim.Scenario(**SCENARIO), sim.driver("idm-mobil", jaxpto.PlannerConfig.reproduction(horizon=20)),
                           time_steps=False)
     path = tmp_path / "driver.rrd"
     write_recording(log, path)

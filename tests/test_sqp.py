@@ -127,7 +127,7 @@ def test_merit_slope_is_the_directional_derivative():
     |viol(x)|_1), is the exact-penalty merit's directional derivative along a QP step that
     meets the linearised dynamics (the defects' and violations' terms are then exact to first
     order): checked against a one-sided finite difference of the merit."""
-    cfg = jaxpto.PlannerConfig(horizon=20)
+    cfg = jaxpto.PlannerConfig.reproduction(horizon=20)
     opts = jaxpto.SolverOptions()
     x0 = jnp.array([0.0, -6.0, 0.0, 14.0, 0.0])
     svs = predict_svs(jnp.array([[25.0, -6.0, 9.0, 0.0]]), cfg.horizon, cfg.dt)

@@ -12,6 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import sim
+from jaxpto.geometry import sv_overlaps
 from sim import traffic
 from sim.traffic import IDMParams
 
@@ -209,4 +210,4 @@ def test_platoon_never_collides(speeds, desired, extra):
     assert not np.any(np.asarray(any_overlap(jnp.asarray(states))))
 
 
-any_overlap = jax.jit(jax.vmap(sim.geometry.sv_overlaps))
+any_overlap = jax.jit(jax.vmap(sv_overlaps))

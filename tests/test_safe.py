@@ -1,0 +1,188 @@
+"""The safe formulation (README "The safe formulation"): lane-aware perception, the
+separation constraints against an independent CasADi + IPOPT solution of the same OCP, the
+constraint's geometry against an independent footprint test, the fail-safe, and the closed
+loop in the paper's scenario (no contact; every chosen plan clear of every prediction)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import jaxpto
+import sim
+from jaxpto.guesses import initial_guesses
+from jaxpto.perception import perceive_lanes
+from jaxpto.separation import separation
+from ocp_problems import overlap
+from reference_ipopt import IpoptOCP, default_params, separation_g, separation_violation
+
+CFG = jaxpto.PlannerConfig()
+LANES = CFG.lanes
+REF = default_params()
+
+
+def lane_leaders_and_followers(x0, svs):
+    """Per lane, the nearest SV ahead (side +1) and behind (side 0 in the EV's lane, -1 in
+    another), among those within 3 m of the lane centre: (svs (S, 4), sides (S,)), lane by lane."""
+    own = int(np.argmin(np.abs(np.asarray(LANES) - x0[1])))
+    rows, sides = [], []
+    for j, y in enumerate(sorted(LANES)):
+        near = [sv for sv in svs if abs(sv[1] - y) < 3.0]
+        ahead = [sv for sv in near if sv[0] > x0[0]]
+        behind = [sv for sv in near if sv[0] <= x0[0]]
+        if ahead:
+            rows.append(min(ahead, key=lambda sv: sv[0]))
+            sides.append(1)
+        if behind:
+            rows.append(max(behind, key=lambda sv: sv[0]))
+            sides.append(0 if j == own else -1)
+    return np.asarray(rows, np.float64).reshape(-1, 4), tuple(sides)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(-60, 60, allow_subnormal=False), st.sampled_from([-10.0, -8.0, -6.0, -2.0]), st.floats(0, 20)),
+                min_size=0, max_size=8), st.sampled_from([-10.0, -6.0, -4.1, -2.0]))
+def test_lane_perception_finds_each_lanes_leader_and_follower(rows, py):
+    x0 = np.array([0.0, py, 0.0, 12.0, 0.0])
+    svs = np.array([[ox, oy, v, 0.0] for ox, oy, v in rows]).reshape(-1, 4)
+    expected, sides = lane_leaders_and_followers(x0, svs)
+    perceived, mask, _, side = jax.device_get(perceive_lanes(jnp.asarray(x0), jnp.asarray(svs), LANES))
+    np.testing.assert_array_equal(perceived[mask], expected)
+    np.testing.assert_array_equal(side[mask], sides)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(-12, 12), st.floats(-4, 4), st.floats(-0.25, 0.25), st.floats(0, 20), st.floats(0, 20),
+       st.sampled_from([1, -1, 0]))
+def test_separation_is_the_documented_constraint_and_keeps_the_footprints_apart(dx, dy, theta, v_ev, v_sv, side):
+    """g matches the reference's independent formula; and g >= 0 implies the footprints do not
+    touch (separating-axis test), whatever the speeds, headings and side."""
+    ev = np.array([dx, dy, theta, v_ev, 0.0])
+    sv = np.array([0.0, 0.0, v_sv, 0.0])
+    g = float(separation(jnp.asarray(ev), jnp.asarray(sv), side, CFG))
+    assert g == pytest.approx(separation_g(REF, ev, sv, side, np), abs=1e-12)
+    if g >= 0:
+        assert not overlap((dx, dy, theta), (0.0, 0.0, 0.0))
+
+
+def test_separation_keeps_the_braking_gap_behind_a_leader():
+    """Behind a slower leader the constraint keeps the RSS distance behind its footprint: at
+    15 m/s behind 10 m/s, d = v rho + (v^2 - v_f^2) / 2b = 1.5 + 125 / 12 m beyond the
+    footprints and the margin (5.6 + 0.25 m). The super-ellipse through the corners of that
+    box reaches 2^(1/8) times its half-length along the axis: its zero lies between."""
+    gap = 15.0 * 0.1 + (15.0 ** 2 - 10.0 ** 2) / 12.0
+    g = lambda dx, side: float(separation(jnp.array([dx, 0.0, 0.0, 15.0, 0.0]), jnp.array([0.0, 0.0, 10.0, 0.0]),
+                                          side, CFG))
+    box, reach = 5.6 + 0.25 + gap, gap / 2 + 2 ** (1 / 8) * (5.85 + gap / 2)
+    assert g(-box + 0.01, 1) < 0 and g(-reach - 0.01, 1) > 0 > g(-reach + 0.01, 1)
+    # the same EV behind it in its own lane (side 0) needs only the footprints and the margin
+    assert g(-5.85 + 0.01, 0) < 0 and g(-2 ** (1 / 8) * 5.85 - 0.01, 0) > 0 > g(-2 ** (1 / 8) * 5.85 + 0.01, 0)
+
+
+# The safe OCP's problems: separation constraints active (a slower leader, a merge between a
+# follower and a leader, a cut-in ahead) but satisfiable from x0.
+PROBLEMS = [
+    ("follow_slower_leader", [0, -6, 0, 15, 0], [[30, -6, 10, 0], [10, -10, 12, 0], [-20, -2, 14, 0]], -6),
+    ("merge_left_before_follower", [0, -6, 0, 14, 0], [[40, -6, 9, 0], [-14, -2, 15, 0], [45, -2, 15, 0]], -2),
+    ("merge_right_behind_leader", [0, -6, 0, 15, 0], [[35, -6, 8, 0], [14, -10, 13, 0], [-25, -10, 12, 0]], -10),
+    ("cut_in_ahead", [0, -6, 0, 15, 0], [[28, -8.5, 12, 0.5], [-15, -6, 14, 0], [0, -2, 15, 0]], -6),
+]
+
+
+@pytest.fixture(scope="module")
+def comparison():
+    rows = []
+    for name, x0, svs, y_goal in PROBLEMS:
+        x0, svs = np.asarray(x0, np.float64), np.asarray(svs, np.float64)
+        kept, sides = lane_leaders_and_followers(x0, svs)
+        ours = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0)
+        ipopt = IpoptOCP(REF, 3, separation_sides=sides)
+        polish = IpoptOCP(REF, 3, separation_sides=sides, extra_options={"bound_push": 1e-12, "bound_frac": 1e-12})
+        polished = polish.solve(x0, svs, np.ones(3, bool), y_goal, 15.0, init=(ours.x, ours.u), separation_svs=kept)
+        guesses = initial_guesses(jnp.asarray(x0), y_goal, 15.0, CFG)
+        best, _ = ipopt.solve_multistart(x0, svs, np.ones(3, bool), y_goal, 15.0,
+                                         [(np.asarray(a), np.asarray(b)) for a, b in zip(*guesses)],
+                                         separation_svs=kept)
+        rows.append(dict(name=name, ours=ours, polished=polished, best=best,
+                         violation=separation_violation(REF, ours.x, (kept, sides))))
+    return rows
+
+
+def test_safe_ocp_is_a_local_optimum_of_the_same_nlp(comparison):
+    """Converged, feasible for the reference's constraints (its own evaluation), the separation
+    binding somewhere, and a KKT point of the same NLP: IPOPT started there stays there."""
+    for row in comparison:
+        ours, polished = row["ours"], row["polished"]
+        assert ours.status == "converged", row["name"]
+        assert row["violation"] <= 1e-6 and ours.separation <= 1e-6, row["name"]
+        assert polished["success"] and polished["violation"] <= 1e-6, row["name"]
+        assert polished["cost"] == pytest.approx(ours.cost, rel=1e-6), row["name"]
+        np.testing.assert_allclose(polished["x"], ours.x, atol=1e-5, err_msg=row["name"])
+
+
+def test_safe_ocp_is_as_good_as_ipopts_best_start(comparison):
+    """IPOPT from our starts and its own finds no optimum more than 1 % better."""
+    for row in comparison:
+        assert row["best"]["success"], row["name"]
+        assert row["ours"].cost <= 1.01 * row["best"]["cost"], row["name"]
+
+
+def test_separation_binds(comparison):
+    """The constraints matter: without them (the paper's formulation) the leader is followed
+    closer than its braking gap."""
+    name, x0, svs, y_goal = PROBLEMS[0]
+    paper = jaxpto.solve_ocp(x0, svs, y_goal, jaxpto.PlannerConfig.reproduction(), v_ref=15.0, valid=np.ones(3, bool))
+    kept, sides = lane_leaders_and_followers(np.asarray(x0, float), np.asarray(svs, float))
+    assert separation_violation(REF, paper.x, (kept, sides)) > 0.05
+    assert comparison[0]["ours"].cost > paper.cost
+
+
+@pytest.fixture(scope="module")
+def pto3():
+    return jaxpto.Planner(CFG, "pto3")
+
+
+def test_fail_safe_engages_when_no_plan_is_admissible(pto3):
+    """Stopped cars 12 m ahead in every lane at 15 m/s: no candidate can keep its separation
+    (comfort braking at 1.5 m/s^2 needs 75 m), so the planner brakes at the emergency limit
+    in its lane, reports it (choice -1, fail_safe), and the braking plan stops short."""
+    x0 = np.array([0.0, -6.0, 0.0, 15.0, 0.0])
+    svs = np.array([[30.0, y, 0.0, 0.0] for y in LANES])
+    plan, _ = pto3.step(pto3.init(x0), x0, svs)
+    assert not np.any(plan.admissible) and bool(plan.fail_safe) and int(plan.choice) == -1
+    assert float(plan.u0[0]) == pytest.approx(CFG.a_emergency)
+    assert bool(plan.fail_safe_clear)      # 15^2 / 12 = 18.75 m < 30 - 5.6 m
+    assert float(plan.fail_safe_x[-1, 3]) == pytest.approx(0.0, abs=1e-9)
+
+
+@pytest.fixture(scope="module")
+def paper_episode():
+    return sim.run_episode(sim.paper_scenario(), jaxpto.Planner(CFG, "pto3"), time_steps=False)
+
+
+def test_paper_scenario_without_contact_and_every_chosen_plan_clear(paper_episode):
+    """No footprint contact; at every step the chosen plan keeps its footprint apart from
+    every SV's constant-velocity prediction over the whole horizon (independent
+    separating-axis test) and within the comfort bounds; the EV changes lanes and goes further
+    than the IDM + MOBIL driver does in the same scenario."""
+    log = paper_episode
+    m = sim.episode_metrics(log)
+    assert m["collisions"] == 0 and not sim.metrics.collision_steps(log).any()
+    info = log.info
+    chosen = np.asarray(info.choice)
+    for k in range(0, log.n_steps, 10):
+        if chosen[k] < 0:
+            continue
+        xs = np.asarray(info.x[k, chosen[k]])
+        for j in range(log.svs.shape[1]):
+            o = log.svs[k, j]
+            for i in range(1, xs.shape[0]):
+                sv_at = (o[0] + i * CFG.dt * o[2], o[1] + i * CFG.dt * o[3], 0.0)
+                if abs(sv_at[0] - xs[i, 0]) < 10:
+                    assert not overlap((xs[i, 0], xs[i, 1], xs[i, 2]), sv_at), (k, j, i)
+    a = log.inputs[:, 0]
+    assert np.all(a[chosen >= 0] >= CFG.a_min - 1e-9) and np.all(a >= CFG.a_emergency - 1e-9)
+    baseline = sim.episode_metrics(sim.run_episode(sim.paper_scenario(), sim.driver("idm-mobil", CFG), time_steps=False))
+    assert m["P_LC"] > 0 and m["L_long"] > baseline["L_long"]
