@@ -308,6 +308,6 @@ def test_cli_writes_a_recording(tmp_path):
     from sim.__main__ import main
     path = tmp_path / "cli.rrd"
     # the paper's episode: the program tests/test_closed_loop.py compiles too
-    assert main(["--planner", "pto1", "--no-timing", "--rerun", str(path)]) == 0
+    assert main(["--planner", "pto1", "--preset", "reproduction", "--no-timing", "--rerun", str(path)]) == 0
     assert run_cli("rrd", "verify", str(path)).returncode == 0
     assert "/pto1/scene/candidates" in entity_paths(path)

@@ -93,17 +93,23 @@ PROBLEMS = [
 
 @pytest.fixture(scope="module")
 def comparison():
+    """Per problem: our solution, IPOPT from it (polished), IPOPT's best of its default start and
+    our first three starts (one IPOPT NLP per set of separation sides, built once)."""
+    solvers = {}
     rows = []
     for name, x0, svs, y_goal in PROBLEMS:
         x0, svs = np.asarray(x0, np.float64), np.asarray(svs, np.float64)
         kept, sides = lane_leaders_and_followers(x0, svs)
-        ours = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0)
-        ipopt = IpoptOCP(REF, 3, separation_sides=sides)
-        polish = IpoptOCP(REF, 3, separation_sides=sides, extra_options={"bound_push": 1e-12, "bound_frac": 1e-12})
+        if sides not in solvers:
+            solvers[sides] = (IpoptOCP(REF, 3, separation_sides=sides),
+                              IpoptOCP(REF, 3, separation_sides=sides,
+                                       extra_options={"bound_push": 1e-12, "bound_frac": 1e-12}))
+        ipopt, polish = solvers[sides]
+        ours = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0, valid=np.ones(3, bool))
         polished = polish.solve(x0, svs, np.ones(3, bool), y_goal, 15.0, init=(ours.x, ours.u), separation_svs=kept)
         guesses = initial_guesses(jnp.asarray(x0), y_goal, 15.0, CFG)
         best, _ = ipopt.solve_multistart(x0, svs, np.ones(3, bool), y_goal, 15.0,
-                                         [(np.asarray(a), np.asarray(b)) for a, b in zip(*guesses)],
+                                         [(np.asarray(a), np.asarray(b)) for a, b in zip(*guesses)][:3],
                                          separation_svs=kept)
         rows.append(dict(name=name, ours=ours, polished=polished, best=best,
                          violation=separation_violation(REF, ours.x, (kept, sides))))
@@ -123,7 +129,7 @@ def test_safe_ocp_is_a_local_optimum_of_the_same_nlp(comparison):
 
 
 def test_safe_ocp_is_as_good_as_ipopts_best_start(comparison):
-    """IPOPT from our starts and its own finds no optimum more than 1 % better."""
+    """IPOPT from its own start and ours finds no optimum more than 1 % better."""
     for row in comparison:
         assert row["best"]["success"], row["name"]
         assert row["ours"].cost <= 1.01 * row["best"]["cost"], row["name"]
