@@ -51,7 +51,7 @@ def table(results: dict, preset: str) -> str:
             rows += [("paper", PAPER[name]), ("reference", REFERENCE[name])]
         for source, values in rows:
             cells = [_cell(values.get(c)) for c in COLUMNS]
-            if name == "pto1" and source == "jaxpto":
+            if name == "pto1" and source.startswith("jaxpto"):
                 cells[COLUMNS.index("P_LC")] = "-"
             lines.append(f"| {name.upper()} | {source} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
