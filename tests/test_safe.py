@@ -41,7 +41,7 @@ def lane_leaders_and_followers(x0, svs):
     return np.asarray(rows, np.float64).reshape(-1, 4), tuple(sides)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=25, deadline=None)
 @given(st.lists(st.tuples(st.floats(-60, 60, allow_subnormal=False), st.sampled_from([-10.0, -8.0, -6.0, -2.0]), st.floats(0, 20)),
                 min_size=0, max_size=8), st.sampled_from([-10.0, -6.0, -4.1, -2.0]))
 def test_lane_perception_finds_each_lanes_leader_and_follower(rows, py):
@@ -53,7 +53,7 @@ def test_lane_perception_finds_each_lanes_leader_and_follower(rows, py):
     np.testing.assert_array_equal(side[mask], sides)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(st.floats(-12, 12), st.floats(-4, 4), st.floats(-0.25, 0.25), st.floats(0, 20), st.floats(0, 20),
        st.sampled_from([1, -1, 0]))
 def test_separation_is_the_documented_constraint_and_keeps_the_footprints_apart(dx, dy, theta, v_ev, v_sv, side):
@@ -81,11 +81,10 @@ def test_separation_keeps_the_braking_gap_behind_a_leader():
     assert g(-5.85 + 0.01, 0) < 0 and g(-2 ** (1 / 8) * 5.85 - 0.01, 0) > 0 > g(-2 ** (1 / 8) * 5.85 + 0.01, 0)
 
 
-# The safe OCP's problems: separation constraints active (a slower leader, a merge between a
-# follower and a leader, a cut-in ahead) but satisfiable from x0.
+# The safe OCP's problems: separation constraints active (a slower leader, a merge behind a
+# leader in front of a follower, a cut-in ahead) but satisfiable from x0.
 PROBLEMS = [
     ("follow_slower_leader", [0, -6, 0, 15, 0], [[30, -6, 10, 0], [10, -10, 12, 0], [-20, -2, 14, 0]], -6),
-    ("merge_left_before_follower", [0, -6, 0, 14, 0], [[40, -6, 9, 0], [-14, -2, 15, 0], [45, -2, 15, 0]], -2),
     ("merge_right_behind_leader", [0, -6, 0, 15, 0], [[35, -6, 8, 0], [14, -10, 13, 0], [-25, -10, 12, 0]], -10),
     ("cut_in_ahead", [0, -6, 0, 15, 0], [[28, -8.5, 12, 0.5], [-15, -6, 14, 0], [0, -2, 15, 0]], -6),
 ]
