@@ -5,9 +5,9 @@ predictions (after Pek and Althoff's fail-safe trajectories).
 emergency limit `a_emergency` (beyond the comfort bound a_min that nominal plans keep) down to
 standstill and steers to the lane centre nearest to it (`lateral.steer_to`). The planner
 applies it when no candidate plan is admissible, and holds it for as long as none is;
-`clear` says whether the braking plan itself keeps every footprint apart from the perceived
-SVs' constant-velocity predictions (a car that drives into a standing EV is not its fault,
-but the planner reports it).
+`overlap_free` (the planner's footprint check of every plan) says whether the braking plan
+itself keeps the EV's footprint apart from every SV's constant-velocity prediction (a car
+that drives into a braking EV is not its fault, but the planner reports it).
 """
 
 from __future__ import annotations
