@@ -37,14 +37,18 @@ from jaxpto.validation import check_nonnegative, check_positive
 @dataclasses.dataclass(frozen=True)
 class ResponsibilityParams:
     """reaction_time (s) and braking (m/s^2) of the RSS distance; cut_in_window (s): how long
-    after a lane entry a rear-end can still be the entering vehicle's."""
+    after a lane entry a rear-end can still be the entering vehicle's; length, width (m): every
+    vehicle's footprint (jaxpto's 5.6 x 2 by default; another simulator's cars may differ)."""
 
     reaction_time: float = 0.1
     braking: float = 6.0
     cut_in_window: float = 3.0
+    length: float = LENGTH
+    width: float = WIDTH
 
     def __post_init__(self) -> None:
-        check_positive("ResponsibilityParams.braking", self.braking)
+        for name in ("braking", "length", "width"):
+            check_positive(f"ResponsibilityParams.{name}", getattr(self, name))
         for name in ("reaction_time", "cut_in_window"):
             check_nonnegative(f"ResponsibilityParams.{name}", getattr(self, name))
 
@@ -61,22 +65,23 @@ class Contacts(NamedTuple):
         return self.begins & ~self.ev_at_fault
 
 
-def _extents(theta):
+def _extents(theta, p: ResponsibilityParams):
     """The EV's half-extents along and across the road at heading theta."""
     c, s = jnp.abs(jnp.cos(theta)), jnp.abs(jnp.sin(theta))
-    return 0.5 * LENGTH * c + 0.5 * WIDTH * s, 0.5 * LENGTH * s + 0.5 * WIDTH * c
+    return 0.5 * p.length * c + 0.5 * p.width * s, 0.5 * p.length * s + 0.5 * p.width * c
 
 
-def _lateral_gap(ego, sv):
+def _lateral_gap(ego, sv, p: ResponsibilityParams):
     """|py - oy| minus the two half-widths across the road (< 0: they overlap across it)."""
-    return jnp.abs(ego[..., 1] - sv[..., 1]) - _extents(ego[..., 2])[1] - 0.5 * WIDTH
+    return jnp.abs(ego[..., 1] - sv[..., 1]) - _extents(ego[..., 2], p)[1] - 0.5 * p.width
 
 
-def _ev_moved_more(ego_before, ego_now, sv_before, sv_now):
+def _ev_moved_more(ego_before, ego_now, sv_before, sv_now, p: ResponsibilityParams):
     """Whether the EV's lateral motion closed the lateral gap more than the SV's did over the
     step: the gap's change with the SV held, against its change with the EV held."""
-    by_ev = _lateral_gap(ego_now, sv_before) - _lateral_gap(ego_before, sv_before)
-    by_sv = _lateral_gap(ego_before, sv_now) - _lateral_gap(ego_before, sv_before)
+    gap = lambda e, o: _lateral_gap(e, o, p)
+    by_ev = gap(ego_now, sv_before) - gap(ego_before, sv_before)
+    by_sv = gap(ego_before, sv_now) - gap(ego_before, sv_before)
     return by_ev <= by_sv             # the more negative change closed the gap more
 
 
@@ -87,12 +92,19 @@ def rss_distance(v_rear, v_front, p: ResponsibilityParams):
 
 def contacts(ego, svs, dt: float, p: ResponsibilityParams = ResponsibilityParams()) -> Contacts:
     """The contacts of an episode and who is responsible: ego (K+1, 5), svs (K+1, n, 4)."""
-    overlap = jax.vmap(footprints_overlap)(ego, svs)                               # (K+1, n)
+    overlap = jax.vmap(lambda e, o: footprints_overlap(e, o, p.length, p.width))(ego, svs)   # (K+1, n)
     begins = overlap[1:] & ~overlap[:-1]
+    return Contacts(begins, begins & ev_responsible(ego, svs, dt, p))
+
+
+def ev_responsible(ego, svs, dt: float, p: ResponsibilityParams = ResponsibilityParams()):
+    """(K, n) bool: were a contact between the EV and SV j to begin at x_k (k = 1..K), it would
+    be the EV's, by the rules of the module docstring. ego (K+1, 5), svs (K+1, n, 4). For a
+    simulator that flags contacts itself (highway-env: `sim.highway`)."""
     e, o = ego[:, None, :], svs                                                   # broadcast (K+1, n)
-    across = _lateral_gap(e, o) < 0.0                                             # share a lane
+    across = _lateral_gap(e, o, p) < 0.0                                          # share a lane
     entry = across[1:] & ~across[:-1]                                             # (K, n), at step k
-    ev_entered = _ev_moved_more(e[:-1], e[1:], o[:-1], o[1:])                     # (K, n)
+    ev_entered = _ev_moved_more(e[:-1], e[1:], o[:-1], o[1:], p)                  # (K, n)
     # the last lane entry up to each step: its step index and who entered
     steps = jnp.arange(1, ego.shape[0])[:, None] * jnp.ones_like(entry, int)
     last = jax.lax.cummax(jnp.where(entry, steps, 0), axis=0)                     # 0: none
@@ -102,7 +114,7 @@ def contacts(ego, svs, dt: float, p: ResponsibilityParams = ResponsibilityParams
     ego_at, sv_at = ego[at], svs[at, rows]                                        # states at the entry
     ev_ahead_at = ego_at[..., 0] > sv_at[..., 0]
     v_ev, v_sv = ego_at[..., 3] * jnp.cos(ego_at[..., 2]), sv_at[..., 2]
-    gap_at = jnp.abs(ego_at[..., 0] - sv_at[..., 0]) - _extents(ego_at[..., 2])[0] - 0.5 * LENGTH
+    gap_at = jnp.abs(ego_at[..., 0] - sv_at[..., 0]) - _extents(ego_at[..., 2], p)[0] - 0.5 * p.length
     rear_v, front_v = jnp.where(ev_ahead_at, v_sv, v_ev), jnp.where(ev_ahead_at, v_ev, v_sv)
     too_close = gap_at < rss_distance(rear_v, front_v, p)
     recent = (last > 0) & ((steps - last) * dt <= p.cut_in_window)
@@ -110,5 +122,4 @@ def contacts(ego, svs, dt: float, p: ResponsibilityParams = ResponsibilityParams
     ev_behind = ego[1:, None, 0] < svs[1:, :, 0]
     front_cut_in = recent & too_close & jnp.where(ev_behind, ~entry_by_ev, entry_by_ev) & (ev_ahead_at != ev_behind)
     longitudinal_ev = ev_behind ^ front_cut_in
-    ev_at_fault = begins & jnp.where(across[:-1], longitudinal_ev, ev_entered)
-    return Contacts(begins, ev_at_fault)
+    return jnp.where(across[:-1], longitudinal_ev, ev_entered)
