@@ -120,11 +120,12 @@ def test_short_episode_in_traffic(lane_change_policy):
 
 
 def test_cli_runs_a_driver_beside_highway_envs_own(tmp_path, capsys):
-    out = tmp_path / "highway.json"
+    out, recording = tmp_path / "highway.json", tmp_path / "highway.rrd"
     assert highway_main(["--planner", "idm-lane", "--episodes", "2", "--density", "1", "--duration", "2",
-                         "--out", str(out), "--no-progress"]) == 0
+                         "--out", str(out), "--rerun", str(recording), "--no-progress"]) == 0
     printed = capsys.readouterr().out
     assert "| idm-lane | 1 | 2 |" in printed and "| highway-idm | 1 | 2 |" in printed
+    assert recording.stat().st_size > 0
     results = json.loads(out.read_text())["results"]
     assert [r["driver"] for r in results] == ["idm-lane", "highway-idm"]
     for r in results:

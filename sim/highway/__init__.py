@@ -9,10 +9,11 @@ import it.
 - `road.VectorisedRoad`: highway-env's road with its neighbour search and collision pre-check
   vectorised (the same traffic, bit for bit);
 - `episode`: `run_episode(env, policy, seed)`, the baseline `HighwayEnvDriver` (highway-env's
-  own IDM + MOBIL vehicle as the EV), crash attribution and metrics;
+  own IDM + MOBIL vehicle as the EV), crash attribution and metrics; `episode_log` turns an
+  episode into the project's `sim.EpisodeLog` (its Rerun recordings, the same entity layout);
 - `cli`: `python -m sim highway`.
 """
 
-from .episode import (HighwayEnvDriver, HighwayLog, episode_metrics, highway_config, make_env,  # noqa: F401
-                      run_episode)
+from .episode import (HighwayEnvDriver, HighwayLog, episode_log, episode_metrics, highway_config,  # noqa: F401
+                      make_env, run_episode)
 from .frames import ego_pose, ego_state, planner_config_for, sv_states  # noqa: F401

@@ -51,6 +51,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--stock-road", action="store_true",
                         help="run highway-env's own road code instead of the vectorised one (same traffic, slower)")
     parser.add_argument("--out", metavar="FILE.json", help="write per-episode metrics and summaries as JSON")
+    parser.add_argument("--rerun", metavar="FILE.rrd",
+                        help="write a Rerun recording of each jaxpto driver's first episode at the first density")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     for name in ("episodes", "lanes", "vehicles"):
@@ -106,7 +108,8 @@ def table(summaries: dict) -> str:
     for (label, density), s in summaries.items():
         lines.append(f"| {label} | {density:g} | {s['n']} | {pct(s['crashed'])} | {pct(s['ev_at_fault'])} | "
                      f"{s['mean_speed']:.1f} | {s['distance']:.0f} | {s['lane_changes']:.1f} | "
-                     f"{s['policy_ms']:.2f} | {s['adapter_ms']:.2f} | {s['env_ms']:.2f} |")
+                     f"{'-' if np.isnan(s['policy_ms']) else format(s['policy_ms'], '.2f')} | "
+                     f"{s['adapter_ms']:.2f} | {s['env_ms']:.2f} |")
     return "\n".join(lines)
 
 
@@ -115,7 +118,7 @@ def main(argv=None) -> int:
     try:
         from tqdm.auto import tqdm
 
-        from .episode import episode_metrics, highway_config, make_env, run_episode
+        from .episode import HighwayEnvDriver, episode_log, episode_metrics, highway_config, make_env, run_episode
     except ImportError as err:
         print(f"error: {err}; `python -m sim highway` needs the highway extra: pip install -e '.[highway]'",
               file=sys.stderr)
@@ -124,7 +127,7 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    results, summaries = [], {}
+    results, summaries, recorded = [], {}, {}
     for density in args.density:
         env = make_env(highway_config(density, lanes=args.lanes, vehicles=args.vehicles, duration=args.duration))
         env.reset(seed=args.seed)
@@ -134,7 +137,10 @@ def main(argv=None) -> int:
             bar = tqdm(range(args.seed, args.seed + args.episodes), desc=f"{label} density {density:g}",
                        unit="episode", disable=args.no_progress)
             for seed in bar:
-                log = run_episode(env, driver, seed, vectorised=not args.stock_road)
+                record = bool(args.rerun) and label not in recorded and not isinstance(driver, HighwayEnvDriver)
+                log = run_episode(env, driver, seed, vectorised=not args.stock_road, record=record)
+                if record:
+                    recorded[label] = episode_log(log, driver)
                 episodes.append(dict(seed=seed, **episode_metrics(log)))
                 bar.set_postfix(crashes=sum(e["crashed"] for e in episodes),
                                 at_fault=sum(e["ev_at_fault"] for e in episodes))
@@ -149,4 +155,8 @@ def main(argv=None) -> int:
         with open(args.out, "w") as f:
             json.dump(dict(args=vars(args), results=results, jax=jax.__version__), f, indent=2)
         print(f"\nwrote {args.out}")
+    if recorded:
+        from ..rerun_log import write_recording
+        write_recording(recorded, args.rerun)
+        print(f"wrote {args.rerun} (open it with: rerun {args.rerun})")
     return 0
