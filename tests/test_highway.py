@@ -12,6 +12,7 @@ import pytest
 
 highway_env = pytest.importorskip("highway_env")
 
+from highway_env.vehicle.behavior import IDMVehicle  # noqa: E402
 from highway_env.vehicle.kinematics import Vehicle  # noqa: E402
 
 import jaxpto  # noqa: E402
@@ -64,9 +65,9 @@ def lane_change_policy():
     return jaxpto.Planner(jaxpto.PlannerConfig(v_goal=20.0), [(-6.0, 20.0)]).policy()
 
 
-def _place(env, ego_lane: int, ego_x: float, ego_speed: float, cars=(), ego_heading: float = 0.0):
-    """A constructed scene: the EV and plain (constant-input) highway-env cars
-    (lane, x, speed, heading)."""
+def _place(env, ego_lane: int, ego_x: float, ego_speed: float, cars=(), ego_heading: float = 0.0, kind=Vehicle):
+    """A constructed scene: the EV and highway-env cars (lane, x, speed, heading) of class
+    `kind` (plain constant-input cars by default)."""
     road = env.road
     lane = lambda i: road.network.get_lane(("0", "1", i))
     road.vehicles = [road.vehicles[0]]
@@ -74,7 +75,7 @@ def _place(env, ego_lane: int, ego_x: float, ego_speed: float, cars=(), ego_head
     ego.position, ego.heading, ego.speed = lane(ego_lane).position(ego_x, 0.0), ego_heading, ego_speed
     ego.on_state_update()
     for i, x, speed, heading in cars:
-        road.vehicles.append(Vehicle(road, lane(i).position(x, 0.0), heading=heading, speed=speed))
+        road.vehicles.append(kind(road, lane(i).position(x, 0.0), heading=heading, speed=speed))
 
 
 def test_ev_follows_a_planned_lane_change(lane_change_policy):
@@ -101,6 +102,23 @@ def test_constructed_crashes_are_attributed(scene, at_fault):
     log = run_episode(env, ConstantInput(jaxpto.PlannerConfig()), seed=0, setup=lambda e: _place(e, **scene))
     assert log.crashed and log.struck == 0
     assert log.ev_at_fault == at_fault
+
+
+@pytest.mark.parametrize("v_goal, cuts_in", [(20.0, True), (1e-3, False)])
+def test_mobil_cars_cut_in_in_front_of_the_ego_by_its_target_speed(v_goal, cuts_in):
+    """A MOBIL car stuck behind a slow one changes into the EV's lane, 70 m ahead of it,
+    when the EV shows a cruise speed as highway-env's own cars do (its target_speed, the
+    policy's v_goal); with (almost) none, what a plain highway-env Vehicle shows, MOBIL
+    predicts a braking of the EV beyond any bound and the car stays behind the slow one."""
+    def scene(env):
+        _place(env, 1, 30.0, 20.0, [(0, 100.0, 20.0, 0.0)], kind=IDMVehicle)
+        env.road.vehicles[1].timer = 0.95           # MOBIL decides at its second frame
+        env.road.vehicles.append(Vehicle(env.road, env.road.network.get_lane(("0", "1", 0)).position(120.0, 0.0),
+                                         speed=10.0))
+    env = make_env(highway_config(1.0, vehicles=0, duration=1.0))
+    run_episode(env, ConstantInput(jaxpto.PlannerConfig(v_goal=v_goal)), seed=0, setup=scene)
+    assert env.unwrapped.vehicle.target_speed == v_goal
+    assert (env.unwrapped.road.vehicles[1].target_lane_index[2] == 1) == cuts_in
 
 
 def test_short_episode_in_traffic(lane_change_policy):
