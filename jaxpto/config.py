@@ -93,6 +93,11 @@ class PlannerConfig:
         (SPEC §9.1); `overrides` as in the constructor."""
         return cls(**{"safety": "paper", **overrides})
 
+    @property
+    def safe(self) -> bool:
+        """Whether this is the safe formulation (`safety == "safe"`)."""
+        return self.safety == "safe"
+
     def __post_init__(self) -> None:
         for name in ("horizon", "n_perceived", "n_c"):
             value = getattr(self, name)

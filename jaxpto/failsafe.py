@@ -3,11 +3,12 @@ predictions (after Pek and Althoff's fail-safe trajectories).
 
 `braking_plan` rolls the EV's model out over the horizon while it brakes at the config's
 emergency limit `a_emergency` (beyond the comfort bound a_min that nominal plans keep) down to
-standstill and steers to the lane centre nearest to it (`lateral.steer_to`). The planner
-applies it when no candidate plan is admissible, and holds it for as long as none is;
-`overlap_free` (the planner's footprint check of every plan) says whether the braking plan
-itself keeps the EV's footprint apart from every SV's constant-velocity prediction (a car
-that drives into a braking EV is not its fault, but the planner reports it).
+standstill and steers to the lane centre y_lane, which the planner takes nearest to the EV
+(`lateral.steer_to`). The planner applies it when no candidate plan is admissible, and holds
+it for as long as none is; `overlap_free` (the planner's footprint check of every plan) says
+whether the braking plan itself keeps the EV's footprint apart from every SV's
+constant-velocity prediction (a car that drives into a braking EV is not its fault, but the
+planner reports it).
 """
 
 from __future__ import annotations
@@ -19,7 +20,6 @@ from .config import PlannerConfig
 from .geometry import footprints_overlap
 from .lateral import steer_to
 from .model import rk4_step
-from .road import nearest_lane_centre
 
 
 def braking_input(x, y_lane, cfg: PlannerConfig):
@@ -28,9 +28,9 @@ def braking_input(x, y_lane, cfg: PlannerConfig):
     return jnp.stack([a, steer_to(x, y_lane, cfg)])
 
 
-def braking_plan(x0, cfg: PlannerConfig):
-    """The emergency-braking plan from x0 (5,): xs (N+1, 5), us (N, 2)."""
-    y_lane = nearest_lane_centre(x0[1], cfg.lanes)
+def braking_plan(x0, y_lane, cfg: PlannerConfig):
+    """The emergency-braking plan from x0 (5,) in the lane centred at y_lane (m): xs (N+1, 5),
+    us (N, 2)."""
 
     def step(x, _):
         u = braking_input(x, y_lane, cfg)

@@ -51,7 +51,7 @@ def ocp_params(x0, svs, y_goal, v_ref, cfg: PlannerConfig, valid=None) -> OCPPar
     """Perceive the nearest SVs of svs (n, 4) from x0 and predict them over the horizon; in
     the safe formulation also each lane's leader and follower, kept apart by constraints."""
     perceived, mask, _ = perceive(x0, svs, cfg.n_perceived, valid)
-    separation = separation_svs(x0, svs, cfg, valid) if cfg.safety == "safe" else None
+    separation = separation_svs(x0, svs, cfg, valid) if cfg.safe else None
     return OCPParams(x0, predict_svs(perceived, cfg.horizon, cfg.dt), mask,
                      jnp.asarray(y_goal, jnp.float64), jnp.asarray(v_ref, jnp.float64), separation)
 

@@ -99,8 +99,7 @@ def cold_memory(x, targets, y_prev, cfg: PlannerConfig) -> PlannerMemory:
     """Initial warm starts: a 3 s lateral move to each candidate's goal at the current speed."""
     speed = jnp.maximum(x[3], 1.0)
     xs, us = jax.vmap(lambda y: lateral_move(x, y, speed, 3.0, cfg))(targets[:, 0])
-    rows = n_separated(cfg) if cfg.safety == "safe" else 0
-    multipliers = jax.vmap(lambda _: zero_multipliers(cfg.horizon, NX, NU, rows))(targets[:, 0])
+    multipliers = jax.vmap(lambda _: zero_multipliers(cfg.horizon, NX, NU, n_separated(cfg)))(targets[:, 0])
     return PlannerMemory(xs, us, jnp.asarray(y_prev, jnp.float64), multipliers)
 
 
@@ -109,31 +108,30 @@ def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: 
     """One planning step, pure. x (5,) EV state; svs (n, 4); targets (B, 2) (y_g, v_ref);
     valid: optional (n,) bool of real SV rows. Returns (Plan, next PlannerMemory).
 
-    The safe formulation (cfg.safety == "safe") keeps the paper's costs (against the nearest
+    The safe formulation (cfg.safe) keeps the paper's costs (against the nearest
     cfg.n_perceived SVs) and adds separation constraints against each lane's leader and
     follower; it admits only candidates that are not failed, keep their separation (to
     SEPARATION_TOL) and whose footprints stay apart from every SV's constant-velocity prediction
     over the whole horizon, and drives the fail-safe when none is."""
-    safe = cfg.safety == "safe"
     perceived, mask, index = perceive(x, svs, cfg.n_perceived, valid)
     svs_pred = predict_svs(perceived, cfg.horizon, cfg.dt)
-    separation = separation_svs(x, svs, cfg, valid) if safe else None
+    separation = separation_svs(x, svs, cfg, valid) if cfg.safe else None
     params = OCPParams(x, svs_pred, mask, targets[:, 0], targets[:, 1], separation)
     solve = jax.vmap(sqp.solve, in_axes=(OCPParams(None, None, None, 0, 0, None), 0, 0, None, None, 0))
     result = solve(params, memory.x, memory.u, cfg, opts, memory.multipliers)
     failed = result.status == sqp.FAILED
     usable = ~failed
-    if safe:      # footprints apart from every SV's prediction, over the whole horizon
+    if cfg.safe:      # footprints apart from every SV's prediction, over the whole horizon
         every = predict_svs(svs, cfg.horizon, cfg.dt)
         real = jnp.ones(svs.shape[:1], bool) if valid is None else valid
         clear = lambda xs: overlap_free(xs, every, real)
         usable = usable & jax.vmap(clear)(result.x) & (result.separation <= SEPARATION_TOL)
     decision = decide(result.x, result.u, targets[:, 0], memory.y_prev, svs_pred, mask, cfg, usable)
     c = decision.choice
-    if safe:
-        fail_safe_x, fail_safe_u = braking_plan(x, cfg)
-        engaged = decision.no_safe_candidate
+    if cfg.safe:
         lane = nearest_lane_centre(x[1], cfg.lanes)
+        fail_safe_x, fail_safe_u = braking_plan(x, lane, cfg)
+        engaged = decision.no_safe_candidate
         u0 = jnp.where(engaged, fail_safe_u[0], result.u[c, 0])
         choice = jnp.where(engaged, -1, c)
         y_goal, v_ref = jnp.where(engaged, lane, targets[c, 0]), jnp.where(engaged, 0.0, targets[c, 1])
@@ -249,7 +247,7 @@ class Planner:
         checks = [("x", memory.x, (B, N + 1, NX)), ("u", memory.u, (B, N, NU)), ("y_prev", memory.y_prev, ()),
                   ("multipliers.x", memory.multipliers.x, (B, N + 1, NX)),
                   ("multipliers.u", memory.multipliers.u, (B, N, NU))]
-        if self.cfg.safety == "safe":
+        if self.cfg.safe:
             checks.append(("multipliers.c", memory.multipliers.c, (B, N + 1, n_separated(self.cfg))))
         for name, value, shape in checks:
             if tuple(np.shape(value)) != shape:

@@ -97,8 +97,9 @@ def linearised(xs, sep: Separation, cfg: PlannerConfig):
 
 
 def n_separated(cfg: PlannerConfig) -> int:
-    """How many SVs the safe formulation keeps apart from: a leader and a follower per lane."""
-    return 2 * len(cfg.lanes)
+    """How many SVs the OCP keeps apart from by constraints: in the safe formulation a leader
+    and a follower per lane, in the paper's none."""
+    return 2 * len(cfg.lanes) if cfg.safe else 0
 
 
 def separation_svs(x, svs, cfg: PlannerConfig, valid=None) -> Separation:
