@@ -75,7 +75,9 @@ def simulate(scenario: Scenario, policy: Policy,
 
 
 _simulate_jit = jit(simulate, static_argnames=("policy", "traffic_params"))
-_policy_step_jit = jit(lambda policy, state, ego, svs: policy.step(state, ego, svs), static_argnums=0)
+# any policy's step, compiled once per policy and shapes: called from Python at every control
+# step (the T_solve timing here, the highway-env adapter's episodes in `sim.highway`)
+policy_step = jit(lambda policy, state, ego, svs, valid=None: policy.step(state, ego, svs, valid), static_argnums=0)
 _compiled: dict = {}   # (static args, shapes) -> compiled episode, so reruns skip compilation
 
 
@@ -130,11 +132,11 @@ def time_policy_steps(policy: Policy, ego, svs) -> np.ndarray:
     ego (K, 5), svs (K, n, 4), its state carried step by step as in the episode. The first
     call (compilation) is made before timing."""
     state = policy.init(jnp.asarray(ego[0]), jnp.asarray(svs[0]))
-    jax.block_until_ready(_policy_step_jit(policy, state, ego[0], svs[0]))
+    jax.block_until_ready(policy_step(policy, state, ego[0], svs[0]))
     times = np.empty(len(ego))
     for k in range(len(ego)):
         start = time.perf_counter()
-        u0, state, _ = _policy_step_jit(policy, state, ego[k], svs[k])
+        u0, state, _ = policy_step(policy, state, ego[k], svs[k])
         jax.block_until_ready(u0)
         times[k] = time.perf_counter() - start
     return times

@@ -40,7 +40,7 @@ from highway_env.vehicle.behavior import IDMVehicle
 from jaxpto.policy import Policy
 from jaxpto.precision import float64
 
-from ..closed_loop import EpisodeLog
+from ..closed_loop import EpisodeLog, policy_step
 from ..responsibility import ResponsibilityParams, ev_responsible
 from . import frames
 from .ego import JaxptoEgo
@@ -101,10 +101,6 @@ class HighwayLog(NamedTuple):
     name: str
 
 
-_policy_step = jax.jit(lambda policy, state, ego, svs, valid: policy.step(state, ego, svs, valid),
-                       static_argnums=0)
-
-
 def _sense(ego, svs, n_sensed: int):
     """The n_sensed SVs (of svs (n, 4)) nearest the EV along the road, padded far ahead, and
     their valid mask: (n_sensed, 4), (n_sensed,)."""
@@ -159,7 +155,7 @@ def run_episode(env, driver, seed: int, *, vectorised: bool = True, n_sensed: in
             if is_policy:
                 sensed, valid = _sense(egos[-1], svs, n_sensed)
                 t1 = time.perf_counter()
-                u0, state, info = _policy_step(driver, state, egos[-1], sensed, valid)
+                u0, state, info = policy_step(driver, state, egos[-1], sensed, valid)
                 u0 = np.asarray(u0)
                 policy_s = time.perf_counter() - t1
                 ego.u = u0
