@@ -4,6 +4,7 @@ the EV to run (the planner's candidate sets and the baseline drivers) and with w
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from typing import NamedTuple
 
 import jaxpto
@@ -48,14 +49,19 @@ def planner_config(preset: str) -> jaxpto.PlannerConfig:
 
 
 def runs(args: argparse.Namespace) -> list[Run]:
-    """What --planner and --preset select: each candidate set under each preset, and each
-    baseline driver once (they use only the EV's bounds, which the presets share)."""
-    names = PLANNERS if args.planner == "all" else (args.planner,)
-    presets = list(dict.fromkeys(args.preset))
+    """What --planner and --preset select (`select_runs`)."""
+    return select_runs(PLANNERS if args.planner == "all" else (args.planner,), args.preset)
+
+
+def select_runs(names, presets, configure: Callable | None = None) -> list[Run]:
+    """Each candidate set of `names` under each of `presets`, and each baseline driver of
+    `names` once (they use only the EV's bounds, which the presets share). configure: None,
+    or a function of a preset's PlannerConfig that returns the one to drive with (another
+    cruise speed, another road's lanes)."""
     out = []
-    for i, preset in enumerate(presets):
-        cfg = planner_config(preset)
-        for name in names:
+    for i, preset in enumerate(dict.fromkeys(presets)):
+        cfg = planner_config(preset) if configure is None else configure(planner_config(preset))
+        for name in dict.fromkeys(names):
             if name in DRIVERS:
                 if i == 0:
                     out.append(Run(name, preset, name, driver(name, cfg)))

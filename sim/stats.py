@@ -25,6 +25,19 @@ def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def rate(hit) -> dict:
+    """The rate of True in hit (n,) bool: dict of k, n, rate and its 95 % Wilson interval (ci)."""
+    hit = np.asarray(hit, bool)
+    k, n = int(np.sum(hit)), int(hit.size)
+    return dict(k=k, n=n, rate=k / n, ci=wilson_interval(k, n))
+
+
+def format_rate(r: dict) -> str:
+    """A `rate` as 'percent [low, high]'."""
+    low, high = r["ci"]
+    return f"{100 * r['rate']:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
+
+
 def summarise(metrics: dict) -> dict:
     """Rates and distributions over the episodes of one planner and one traffic setting.
 
@@ -35,11 +48,6 @@ def summarise(metrics: dict) -> dict:
     of failed candidate solves (these three NaN for a policy without candidates). For each of DISTRIBUTIONS: median, p5, p95.
     """
     n = int(np.size(metrics["contacts"]))
-
-    def rate(hit):
-        k = int(np.sum(hit))
-        return dict(k=k, n=n, rate=k / n, ci=wilson_interval(k, n))
-
     summary = dict(n=n, collision=rate(np.asarray(metrics["contacts"]) > 0),
                    ev_at_fault=rate(np.asarray(metrics["ev_at_fault"]) > 0),
                    no_safe=float(np.mean(metrics["no_safe"])),
@@ -57,11 +65,6 @@ def _number(value: float, fmt: str) -> str:
     return "-" if math.isnan(value) else format(value, fmt)
 
 
-def _rate(r) -> str:
-    low, high = r["ci"]
-    return f"{100 * r['rate']:.1f} [{100 * low:.1f}, {100 * high:.1f}]"
-
-
 def table(summaries: dict) -> str:
     """Markdown table of summaries keyed by (planner, traffic setting)."""
     head = ("| planner | traffic | n | collision % [95% CI] | EV at fault % [95% CI] | no-safe steps % "
@@ -69,7 +72,7 @@ def table(summaries: dict) -> str:
     lines = [head, "|" + "---|" * (7 + len(DISTRIBUTIONS))]
     for (planner, setting), s in summaries.items():
         dists = " | ".join(f"{s[d]['median']:.3g} ({s[d]['p5']:.3g}, {s[d]['p95']:.3g})" for d in DISTRIBUTIONS)
-        lines.append(f"| {planner.upper()} | {setting} | {s['n']} | {_rate(s['collision'])} | "
-                     f"{_rate(s['ev_at_fault'])} | {_number(s['no_safe'], '.2f')} | "
+        lines.append(f"| {planner.upper()} | {setting} | {s['n']} | {format_rate(s['collision'])} | "
+                     f"{format_rate(s['ev_at_fault'])} | {_number(s['no_safe'], '.2f')} | "
                      f"{_number(100 * s['no_safe_episodes']['rate'], '.1f')} | {dists} |")
     return "\n".join(lines)

@@ -17,7 +17,7 @@ import sys
 
 import numpy as np
 
-from ..stats import wilson_interval
+from ..stats import format_rate, rate
 
 BASELINE = "highway-idm"
 
@@ -64,49 +64,36 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def drivers(args, road) -> dict:
-    """label -> driver: each planner under each preset (labels as `python -m sim`'s), each
-    jaxpto baseline driver once, and highway-env's IDM + MOBIL ego."""
-    import jaxpto
-
-    from ..cli_options import CONFIGS
-    from ..drivers import DRIVERS, driver
+    """label -> driver: each planner under each preset and each jaxpto baseline driver once
+    (labels as `python -m sim`'s, `cli_options.select_runs`), on the road's lanes at --v-goal,
+    then highway-env's IDM + MOBIL ego."""
+    from ..cli_options import select_runs
     from .episode import HighwayEnvDriver
     from .frames import planner_config_for
 
-    out = {}
-    for i, preset in enumerate(dict.fromkeys(args.preset)):
-        cfg = planner_config_for(road, CONFIGS[preset](v_goal=args.v_goal))
-        for name in dict.fromkeys(args.planner):
-            if name in DRIVERS and i == 0:
-                out[name] = driver(name, cfg)
-            elif name not in DRIVERS and name != BASELINE:
-                out[name if i == 0 else f"{name}-{preset}"] = jaxpto.Planner(cfg, name).policy()
+    names = [name for name in args.planner if name != BASELINE]
+    configure = lambda cfg: planner_config_for(road, cfg.replace(v_goal=args.v_goal))
+    out = {run.label: run.policy for run in select_runs(names, args.preset, configure)}
     out[BASELINE] = HighwayEnvDriver(args.v_goal)
     return out
 
 
 def summarise(episodes: list[dict]) -> dict:
     """Rates with 95 % Wilson intervals and means over the episodes' metrics (`episode_metrics`)."""
-    n = len(episodes)
-
-    def rate(key):
-        k = sum(bool(e[key]) for e in episodes)
-        return dict(k=k, n=n, rate=k / n, ci=wilson_interval(k, n))
-
-    mean = lambda key: float(np.mean([e[key] for e in episodes]))
-    return dict(n=n, crashed=rate("crashed"), ev_at_fault=rate("ev_at_fault"),
+    column = lambda key: [e[key] for e in episodes]
+    mean = lambda key: float(np.mean(column(key)))
+    return dict(n=len(episodes), crashed=rate(column("crashed")), ev_at_fault=rate(column("ev_at_fault")),
                 **{key: mean(key) for key in ("mean_speed", "distance", "lane_changes", "duration")},
-                **{key: float(np.median([e[key] for e in episodes])) for key in ("policy_ms", "adapter_ms", "env_ms")})
+                **{key: float(np.median(column(key))) for key in ("policy_ms", "adapter_ms", "env_ms")})
 
 
 def table(summaries: dict) -> str:
     """Markdown table of summaries keyed by (driver label, density)."""
-    pct = lambda r: f"{100 * r['rate']:.1f} [{100 * r['ci'][0]:.1f}, {100 * r['ci'][1]:.1f}]"
     lines = ["| ego driver | density | n | crash % [95% CI] | ego at fault % [95% CI] | mean speed m/s | "
              "distance m | lane changes | policy step ms | adapter ms | highway-env step ms |",
              "|" + "---|" * 11]
     for (label, density), s in summaries.items():
-        lines.append(f"| {label} | {density:g} | {s['n']} | {pct(s['crashed'])} | {pct(s['ev_at_fault'])} | "
+        lines.append(f"| {label} | {density:g} | {s['n']} | {format_rate(s['crashed'])} | {format_rate(s['ev_at_fault'])} | "
                      f"{s['mean_speed']:.1f} | {s['distance']:.0f} | {s['lane_changes']:.1f} | "
                      f"{'-' if np.isnan(s['policy_ms']) else format(s['policy_ms'], '.2f')} | "
                      f"{s['adapter_ms']:.2f} | {s['env_ms']:.2f} |")
