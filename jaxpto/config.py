@@ -26,6 +26,15 @@ from .road import LANES
 from .validation import as_floats, check_nonnegative, check_positive, is_number
 
 
+# The numeric fields a gradient can flow to (`jaxpto.implicit`): the scalar parameters of the
+# costs, the bounds, the safe formulation and the decision. Not the time grid (horizon, dt),
+# the counts, the lanes or the decision's weight tuple.
+TUNABLE = ("v_goal", "q_py", "q_v", "r_a", "r_omega_dot", "qt_py", "qt_theta", "qt_omega",
+           "ell_a", "ell_b", "safety_c", "safety_eta", "safety_eps", "safety_lambda", "safety_gamma",
+           "v_min", "v_max", "theta_max", "omega_max", "py_min", "py_max", "a_min", "a_max",
+           "omega_dot_max", "eval_gamma", "rss_braking", "rss_reaction", "separation_margin")
+
+
 class Ellipse(NamedTuple):
     """The safety barrier's ellipse: semi-axes a along x and b along y (m)."""
 
@@ -155,6 +164,23 @@ class PlannerConfig:
     def replace(self, **changes) -> "PlannerConfig":
         """A copy with some parameters changed (validated again)."""
         return dataclasses.replace(self, **changes)
+
+    def tunable(self) -> dict[str, float]:
+        """{name: value} of the `TUNABLE` fields: the point at which `jaxpto.implicit` takes
+        gradients with respect to the configuration."""
+        return {name: getattr(self, name) for name in TUNABLE}
+
+    def with_values(self, values) -> "PlannerConfig":
+        """This config with some `TUNABLE` fields set to `values` ({name: scalar array}, traced
+        ones included), for use inside a traced function (`jaxpto.implicit.solve`). The copy is
+        neither validated nor hashable (no static argument); `replace` gives a checked config."""
+        unknown = sorted(set(values) - set(TUNABLE))
+        if unknown:
+            raise ValueError(f"not tunable PlannerConfig fields: {unknown}; tunable: {list(TUNABLE)}")
+        copy = object.__new__(PlannerConfig)
+        for f in dataclasses.fields(self):
+            object.__setattr__(copy, f.name, values.get(f.name, getattr(self, f.name)))
+        return copy
 
 
 @dataclass(frozen=True)

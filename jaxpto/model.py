@@ -7,7 +7,6 @@ State x = [px, py, theta, v, omega] (m, m, rad, m/s, rad/s); input u = [a, omega
 from __future__ import annotations
 
 import jax.numpy as jnp
-import numpy as np
 
 from .config import PlannerConfig
 
@@ -41,15 +40,15 @@ def rollout(x0, us, dt):
 
 def state_bounds(cfg: PlannerConfig):
     """Lower and upper bounds on x, each (5,); px is free (+-inf)."""
-    lower = np.array([-np.inf, cfg.py_min, -cfg.theta_max, cfg.v_min, -cfg.omega_max])
-    upper = np.array([np.inf, cfg.py_max, cfg.theta_max, cfg.v_max, cfg.omega_max])
+    lower = jnp.array([-jnp.inf, cfg.py_min, -cfg.theta_max, cfg.v_min, -cfg.omega_max])
+    upper = jnp.array([jnp.inf, cfg.py_max, cfg.theta_max, cfg.v_max, cfg.omega_max])
     return lower, upper
 
 
 def input_bounds(cfg: PlannerConfig):
     """Lower and upper bounds on u, each (2,)."""
-    return (np.array([cfg.a_min, -cfg.omega_dot_max]),
-            np.array([cfg.a_max, cfg.omega_dot_max]))
+    return (jnp.array([cfg.a_min, -cfg.omega_dot_max]),
+            jnp.array([cfg.a_max, cfg.omega_dot_max]))
 
 
 def predict_svs(svs, horizon: int, dt: float):

@@ -15,7 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import candidates as candidate_sets
-from . import sqp
+from . import implicit, sqp
 from .compile import jit
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams
@@ -68,8 +68,22 @@ def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts, valid=None):
     params = ocp_params(x0, svs, y_goal, v_ref, cfg, valid)
     if xs is None:
         xs, us = initial_guesses(x0, params.y_goal, params.v_ref, cfg)
-    result = jax.vmap(sqp.solve, in_axes=(None, 0, 0, None, None))(params, xs, us, cfg, opts)
+    result = jax.vmap(implicit.solve, in_axes=(None, 0, 0, None, None))(params, xs, us, cfg, opts)
     return result, best_start(result)
+
+
+def solve_ocp_fn(x0, svs, y_goal, v_ref, init, cfg: PlannerConfig, options: SolverOptions | None = None,
+                 values=None, valid=None) -> sqp.SQPResult:
+    """One start of `solve_ocp` as a pure, traceable function of arrays, for jit, vmap and
+    `jax.grad` (gradients by `jaxpto.implicit`); needs JAX's 64-bit mode, and does no validation.
+
+    x0 (5,), svs (n, 4), y_goal (), v_ref (); init: the initial guess (xs (N+1, 5), us (N, 2)),
+    e.g. a `solve_ocp` solution; options: default SolverOptions() (full convergence); values:
+    optional {name: scalar} of `PlannerConfig.tunable` fields to differentiate with respect to;
+    valid: optional (n,) bool of real SV rows. Returns the `sqp.SQPResult`."""
+    params = ocp_params(x0, svs, y_goal, v_ref, cfg, valid)
+    return implicit.solve(params, init[0], init[1], cfg, SolverOptions() if options is None else options,
+                          values=values)
 
 
 @in_float64

@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import candidates as candidate_sets
-from . import sqp
+from . import implicit, sqp
 from .compile import jit
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams
@@ -104,21 +104,25 @@ def cold_memory(x, targets, y_prev, cfg: PlannerConfig) -> PlannerMemory:
 
 
 def plan_step(memory: PlannerMemory, x, svs, targets, cfg: PlannerConfig, opts: SolverOptions,
-              valid=None):
+              valid=None, values=None):
     """One planning step, pure. x (5,) EV state; svs (n, 4); targets (B, 2) (y_g, v_ref);
-    valid: optional (n,) bool of real SV rows. Returns (Plan, next PlannerMemory).
+    valid: optional (n,) bool of real SV rows; values: optional {name: scalar} of
+    `PlannerConfig.tunable` fields that replace cfg's, as differentiable inputs (the
+    candidates' solves by `jaxpto.implicit`). Returns (Plan, next PlannerMemory).
 
     The safe formulation (cfg.safe) keeps the paper's costs (against the nearest
     cfg.n_perceived SVs) and adds separation constraints against each lane's leader and
     follower; it admits only candidates that are not failed, keep their separation (to
     SEPARATION_TOL) and whose footprints stay apart from every SV's constant-velocity prediction
     over the whole horizon, and drives the fail-safe when none is."""
+    values = {} if values is None else values
+    cfg_static, cfg = cfg, cfg.with_values(values)
     perceived, mask, index = perceive(x, svs, cfg.n_perceived, valid)
     svs_pred = predict_svs(perceived, cfg.horizon, cfg.dt)
     separation = separation_svs(x, svs, cfg, valid) if cfg.safe else None
     params = OCPParams(x, svs_pred, mask, targets[:, 0], targets[:, 1], separation)
-    solve = jax.vmap(sqp.solve, in_axes=(OCPParams(None, None, None, 0, 0, None), 0, 0, None, None, 0))
-    result = solve(params, memory.x, memory.u, cfg, opts, memory.multipliers)
+    solve = jax.vmap(implicit.solve, in_axes=(OCPParams(None, None, None, 0, 0, None), 0, 0, None, None, 0, None))
+    result = solve(params, memory.x, memory.u, cfg_static, opts, memory.multipliers, values)
     failed = result.status == sqp.FAILED
     usable = ~failed
     if cfg.safe:      # footprints apart from every SV's prediction, over the whole horizon

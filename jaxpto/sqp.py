@@ -53,7 +53,8 @@ class SQPResult(NamedTuple):
     non-finite data); multipliers: the last QP's inequality multipliers (StageVectors x
     (N+1, 5), u (N, 2), c (N+1, M) with separation constraints), the warm start of the next
     solve (`shift_multipliers`); separation: the largest separation violation max(0, -g) (0
-    without separation constraints)."""
+    without separation constraints); costate (N, 5): the last QP's dynamics multipliers
+    (with `multipliers`, the KKT point's multipliers at convergence: `jaxpto.implicit`)."""
 
     x: jax.Array
     u: jax.Array
@@ -65,6 +66,7 @@ class SQPResult(NamedTuple):
     feasibility: jax.Array
     multipliers: StageVectors
     separation: jax.Array
+    costate: jax.Array
 
 
 class _Iterate(NamedTuple):
@@ -72,6 +74,7 @@ class _Iterate(NamedTuple):
     u: jax.Array
     terms: MeritTerms     # of (x, u)
     y: StageVectors       # the last QP's bound multipliers, the next QP's warm start
+    costate: jax.Array    # the last QP's dynamics multipliers
     mu: jax.Array
     iteration: jax.Array
     qp_iterations: jax.Array
@@ -201,7 +204,7 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
               & jnp.isfinite(stat) & jnp.isfinite(full_merit))
     iteration = it.iteration + 1
     status = termination_status(finite, step.solved & (stat <= opts.tol_stat), terms, iteration, opts)
-    new = _Iterate(x_new, u_new, terms, qp.multipliers, mu, iteration, it.qp_iterations + qp.iterations,
+    new = _Iterate(x_new, u_new, terms, qp.multipliers, qp.costate, mu, iteration, it.qp_iterations + qp.iterations,
                    status, stat, (status != MAX_ITER) | (iteration >= opts.max_iter))
     # a non-finite step is not taken: keep the last finite iterate
     return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
@@ -220,7 +223,8 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     u0 = jnp.clip(jnp.asarray(u_init), bd.u_lo, bd.u_hi)
     nc = params.separation.mask.shape[0] if has_separation(params) else 0
     y0 = zero_multipliers(cfg.horizon, NX, NU, nc) if multipliers is None else multipliers
-    start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd), y0, jnp.zeros(()), jnp.array(0),
+    start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd), y0, jnp.zeros((cfg.horizon, NX)),
+                     jnp.zeros(()), jnp.array(0),
                      jnp.array(0), jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
     final = jax.lax.while_loop(lambda it: ~it.done, lambda it: _iterate(it, params, cfg, opts, bd), start)
     # a solve that failed from its start (non-finite data) has no finite cost or residuals:
@@ -229,7 +233,7 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     separation = final.terms.separation_max if has_separation(params) else jnp.zeros(())
     return SQPResult(final.x, final.u, finite_or_inf(final.terms.cost), final.status, final.iteration,
                      final.qp_iterations, finite_or_inf(final.stationarity),
-                     finite_or_inf(final.terms.feasibility), final.y, finite_or_inf(separation))
+                     finite_or_inf(final.terms.feasibility), final.y, finite_or_inf(separation), final.costate)
 
 
 def _shift_stages(a):
