@@ -36,7 +36,8 @@ evaluated at the last iterate: it is the sensitivity of the KKT point the iterat
 approximates, exact up to the size of its KKT residual, not the derivative of the capped
 iteration map (which would also depend on the warm start). Degenerate points (an active
 constraint with a zero multiplier, a soft constraint exactly at its penalty) have no
-derivative; there the formula picks the side the multipliers name.
+derivative; there the formula picks the side the multipliers name. A failed solve (status
+FAILED) passes no gradient (zeros).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ import numpy as np
 from . import riccati, sqp
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams, objective
-from .model import NU, NX, rk4_step
+from .model import NU, NX
 from .qp import (StageVectors, constraint_adjoint, constraint_curvature, constraint_values, flatten,
                  split_multipliers, unflatten, zero_multipliers)
 from .separation import separation
@@ -105,11 +106,14 @@ def _solve_bwd(cfg, opts, residuals, cotangent: sqp.SQPResult):
 
     def weighted_residual(theta):
         dL = jax.jvp(lambda z: _lagrangian(z, theta, result, cfg), (z_tail,), (d,))[1]
-        values, params = theta
-        return (cotangent.cost * cost(z_tail, theta) + jnp.sum(cotangent.x[0] * params.x0)
+        return (cotangent.cost * cost(z_tail, theta) + jnp.sum(cotangent.x[0] * theta[1].x0)
                 - dL - _constraint_terms(z_tail, theta, result, cfg, pi, mu))
 
-    values_bar, params_bar = jax.grad(weighted_residual, allow_int=True)(theta)
+    bar = jax.grad(weighted_residual, allow_int=True)(theta)
+    # a failed solve (non-finite data or iterate) has no KKT point: no gradient, never NaN
+    failed = result.status == sqp.FAILED
+    values_bar, params_bar = jax.tree.map(
+        lambda b: jnp.where(failed, jnp.zeros_like(b), b) if jnp.issubdtype(b.dtype, jnp.inexact) else b, bar)
     # the initial guess and warm start do not move a KKT point
     return (values_bar, _float0_for_ints(params_bar, params), *jax.tree.map(_zero, (x_init, u_init, multipliers)))
 

@@ -167,3 +167,11 @@ def test_unknown_tunable_names_are_refused():
     cfg = jaxpto.PlannerConfig()
     with pytest.raises(ValueError, match="not tunable.*horizon"):
         cfg.with_values({"horizon": 3.0})
+
+
+def test_a_failed_solve_passes_a_zero_gradient_not_nan(paper_loss):
+    x0, svs, values, data, _ = paper_loss.point(PROBLEMS["one_sv"])
+    (g_x0, g_svs, g_values), r = paper_loss.grad(x0.at[3].set(jnp.nan), svs, values, data)
+    assert sqp.STATUS_NAMES[int(r.status)] == "failed"
+    for g in (g_x0, g_svs, *g_values.values()):
+        assert np.all(np.asarray(g) == 0.0)
