@@ -73,3 +73,18 @@ def decide(xs, us, y_goals, y_prev, svs_pred, mask, cfg: PlannerConfig, usable=N
     fallback = jnp.where(jnp.any(usable), jnp.where(usable, min_h, -jnp.inf), min_h)
     choice = jnp.where(no_safe, jnp.argmax(fallback), jnp.argmin(score))
     return Decision(choice, admissible, score, costs, min_h, no_safe)
+
+
+def choice_weights(score, choice, temperature):
+    """The decision's argmin as a softmin, for differentiating through it (`sim.surrogate`).
+
+    score (B,) the evaluation (inf where not admissible, `Decision.score`); choice () the
+    hard choice; temperature (> 0, in the score's units: `cfg.eval_weights` sums to its
+    range) -> (B,) non-negative weights summing to 1: softmax(-score / temperature) over the
+    admissible candidates, the one-hot of `choice` when none is (the fallback). As the
+    temperature goes to 0 the weights go to the one-hot of the argmin.
+    """
+    admissible = jnp.isfinite(score)
+    logits = jnp.where(admissible, -jnp.where(admissible, score, 0.0) / temperature, -jnp.inf)
+    soft = jax.nn.softmax(jnp.where(jnp.any(admissible), logits, 0.0))
+    return jnp.where(jnp.any(admissible), soft, jax.nn.one_hot(choice, score.shape[0], dtype=soft.dtype))

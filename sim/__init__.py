@@ -10,6 +10,8 @@ evaluation at scale on random scenarios.
     closed_loop.py       lax.scan over steps: the policy's input, the plant, the traffic, the log
     batch.py             many episodes in one program: vmap, chunks, devices, processes
     stats.py             rates with Wilson intervals, distributions
+    surrogate.py         the closed loop made differentiable: softmin decision, smooth overlap, episode loss
+    tune.py              Adam on log-parameters over a batch of scenarios (`python -m sim tune`)
 """
 
 from .batch import BatchResult, episode_summary, run_batch

@@ -1,6 +1,7 @@
 """`python -m sim`: the paper's experiment in closed loop, Table II, plots and Rerun logs.
 `python -m sim batch ...`: many random scenarios with statistics (`sim/batch_cli.py`).
-`python -m sim highway ...`: the drivers as the ego of highway-env (`sim/highway/cli.py`, the `highway` extra)."""
+`python -m sim highway ...`: the drivers as the ego of highway-env (`sim/highway/cli.py`, the `highway` extra).
+`python -m sim tune ...`: tune the planner's parameters with optax on random scenarios (`sim/tune_cli.py`)."""
 
 from __future__ import annotations
 
@@ -28,7 +29,8 @@ def parse_args(argv=None) -> argparse.Namespace:
         description="Run the paper's congested three-lane scenario (or a scenario file) in closed "
                     "loop with the PTO1/PTO3/PTO6 planners and print Table II beside the paper's. "
                     "`python -m sim batch --help`: many random scenarios with statistics; "
-                    "`python -m sim highway --help`: the drivers in highway-env.")
+                    "`python -m sim highway --help`: the drivers in highway-env; "
+                    "`python -m sim tune --help`: tuning the planner's parameters with gradients.")
     add_planner_options(parser)
     parser.add_argument("--scenario", metavar="FILE.json",
                         help="scenario file (fields ego, svs, sv_v_des, duration); default: the paper's")
@@ -54,6 +56,9 @@ def main(argv=None) -> int:
     if argv[:1] == ["batch"]:
         from .batch_cli import main as batch_main
         return batch_main(argv[1:])
+    if argv[:1] == ["tune"]:
+        from .tune_cli import main as tune_main
+        return tune_main(argv[1:])
     if argv[:1] == ["highway"]:
         from .highway.cli import main as highway_main
         return highway_main(argv[1:])

@@ -13,6 +13,9 @@
 metrics of `run_batch`}, `batch_<setting>.png`: per metric of `sim.stats.DISTRIBUTIONS`,
 the histogram of every planner (`python -m sim batch --plot DIR`).
 
+`tuning_figure(result, path)` draws a tuning run's loss and parameters against the
+iteration (`python -m sim tune --out DIR`).
+
 matplotlib is optional: it is imported when a figure is drawn (Agg canvas, no display,
 the global pyplot backend untouched).
 """
@@ -213,3 +216,29 @@ def write_batch_figures(episodes: Mapping, out_dir) -> list[Path]:
         fig.suptitle(f"{len(next(iter(values.values())))} random scenarios, traffic '{setting}'")
         paths.append(_save(fig, out / f"batch_{setting}.png"))
     return paths
+
+
+def tuning_figure(result, path) -> Path:
+    """The tuning run of `sim.tune` (a `TuneResult`): the training loss and its weighted
+    terms against the iteration (left, log scale), and each parameter relative to its
+    starting value (right, log scale); the best iteration marked. Returns the path."""
+    fig = _figure(figsize=(10.0, 3.6), layout="constrained")
+    loss_ax, param_ax = fig.subplots(1, 2)
+    iterations = np.arange(result.loss.size)
+    loss_ax.semilogy(iterations, result.loss, "k-", label="loss")
+    for name, values in result.terms.items():
+        if name != "total" and np.all(values > 0):
+            loss_ax.semilogy(iterations, values, "--", label=name + " (unweighted)")
+    param_ax.axhline(1.0, color="0.8")
+    for name, values in result.values.items():
+        param_ax.semilogy(np.arange(values.size), values / values[0], label=f"{name} ({values[0]:.3g} -> {values[result.best]:.3g})")
+    for ax in (loss_ax, param_ax):
+        ax.axvline(result.best, color="0.6", linestyle=":")
+        ax.set_xlabel("iteration")
+        ax.legend(fontsize="small")
+    loss_ax.set_ylabel("training loss")
+    param_ax.set_ylabel("value / starting value")
+    fig.suptitle("tuning on the closed-loop surrogate (dotted: the best iteration)")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return _save(fig, path)
