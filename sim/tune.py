@@ -32,9 +32,10 @@ from .behaviour import BehaviourParams
 from .scenario import Scenario
 from .surrogate import SOFTNESS, TEMPERATURE, LossWeights, episode_terms
 
-# what `python -m sim tune` tunes by default: the safety term's weight and ellipse, and the
-# speed-tracking weight it trades against
-DEFAULT_NAMES = ("safety_lambda", "ell_a", "ell_b", "q_v")
+# what `python -m sim tune` tunes by default: the safety term's weight and its ellipse. (Not
+# q_v as well: the costs are invariant to scaling every weight together, and with the speed
+# weight free Adam drifts along that direction instead of raising lambda; README, Tuning.)
+DEFAULT_NAMES = ("safety_lambda", "ell_a", "ell_b")
 # the box each tuned parameter stays in (Adam's step is projected onto it). The ellipse at
 # most the smallest one that encloses the contact zone (the Minkowski sum of two footprints,
 # half extents LENGTH x WIDTH: semi-axes sqrt(2) times those): a larger one is more
@@ -91,7 +92,7 @@ def check_names(names: Sequence[str], cfg: PlannerConfig) -> tuple:
 
 @in_float64
 def tune(policy: PlannerPolicy, scenarios: Scenario, names: Sequence[str] = DEFAULT_NAMES, *,
-         iterations: int = 30, learning_rate: float = 0.3, temperature: float = TEMPERATURE,
+         iterations: int = 70, learning_rate: float = 0.5, temperature: float = TEMPERATURE,
          weights: LossWeights = LossWeights(), softness: float = SOFTNESS,
          traffic_params: BehaviourParams = BehaviourParams(), devices=None,
          callback: Callable[[int, float, dict], None] | None = None) -> TuneResult:
@@ -107,9 +108,12 @@ def tune(policy: PlannerPolicy, scenarios: Scenario, names: Sequence[str] = DEFA
     if int(iterations) < 1 or not learning_rate > 0 or not temperature >= 0:
         raise ValueError("need iterations >= 1, learning_rate > 0 and temperature >= 0")
     names = check_names(names, policy.cfg)
-    log_box = {n: (math.log(lo), math.log(hi)) for n, (lo, hi) in bounds(names, policy.cfg).items()}
-    log_values = {n: jnp.clip(jnp.log(jnp.asarray(getattr(policy.cfg, n), jnp.float64)), *log_box[n])
-                  for n in names}
+    box = bounds(names, policy.cfg)
+    log_box = {n: (math.log(lo), math.log(hi)) for n, (lo, hi) in box.items()}
+    # the parameters as numbers (exactly the config's where it lies in the box: a config that
+    # tuning leaves unchanged is the same config, not one rounded through exp(log(.)))
+    current = {n: float(np.clip(getattr(policy.cfg, n), *box[n])) for n in names}
+    log_values = {n: jnp.log(jnp.asarray(v, jnp.float64)) for n, v in current.items()}
 
     def terms(log_values, scenarios):
         return episode_terms(log_values, scenarios, policy, temperature=temperature, weights=weights,
@@ -139,18 +143,19 @@ def tune(policy: PlannerPolicy, scenarios: Scenario, names: Sequence[str] = DEFA
         if not math.isfinite(value) or not all(np.isfinite(float(g)) for g in grad.values()):
             raise FloatingPointError(f"tuning iteration {i}: the loss or its gradient is not finite ({value})")
         for n in names:
-            history["values"][n].append(float(jnp.exp(log_values[n])))
+            history["values"][n].append(current[n])
             history["gradient"][n].append(float(grad[n]))
         history["loss"].append(value)
         for k, v in terms.items():
             history["terms"].setdefault(k, []).append(float(np.mean(v)))
         updates, state = optimiser.update(grad, state)
         log_values = {n: jnp.clip(v, *log_box[n]) for n, v in optax.apply_updates(log_values, updates).items()}
+        current = {n: float(jnp.exp(v)) for n, v in log_values.items()}
         if callback is not None:
-            callback(i, value, {n: history["values"][n][-1] for n in names})
+            callback(i, value, {n: history["values"][n][-1] for n in names})   # the point evaluated
     wall_s = time.perf_counter() - start
     for n in names:
-        history["values"][n].append(float(jnp.exp(log_values[n])))
+        history["values"][n].append(current[n])
     loss_history = np.asarray(history["loss"])
     best = int(np.argmin(loss_history))
     best_values = {n: history["values"][n][best] for n in names}

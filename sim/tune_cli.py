@@ -54,8 +54,8 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--train", type=int, default=16, help="training scenarios (default 16)")
     parser.add_argument("--train-duration", type=float, default=10.0, help="training episodes' length, s (default 10)")
     parser.add_argument("--test", type=int, default=200, help="held-out scenarios, 20 s episodes (default 200)")
-    parser.add_argument("--iterations", type=int, default=30, help="Adam iterations (default 30)")
-    parser.add_argument("--learning-rate", type=float, default=0.4, help="Adam's step on the log-parameters (default 0.4)")
+    parser.add_argument("--iterations", type=int, default=70, help="Adam iterations (default 70)")
+    parser.add_argument("--learning-rate", type=float, default=0.5, help="Adam's step on the log-parameters (default 0.5)")
     parser.add_argument("--temperature", type=float, default=TEMPERATURE,
                         help=f"the softmin decision's temperature, score units (default {TEMPERATURE:g})")
     parser.add_argument("--softness", type=float, default=SOFTNESS,
@@ -114,18 +114,24 @@ def main(argv=None) -> int:
     print(f"compiled the value-and-gradient program in {result.compile_s:.1f} s; {args.iterations} iterations "
           f"in {result.wall_s:.1f} s ({result.wall_s / args.iterations:.1f} s each). Best: iteration {result.best}, "
           f"loss {result.loss[result.best]:.4f} (start {result.loss[0]:.4f}): "
-          + ", ".join(f"{n} = {v:.4g}" for n, v in result.best_values.items()), flush=True)
+          + ", ".join(f"{n} = {v:.4g}" for n, v in result.best_values.items())
+          + (" (no iteration improved on the start)" if result.best == 0 else ""), flush=True)
 
     held_out = random_scenarios(jax.random.key(args.seed + HELD_OUT_SEED_OFFSET), args.test, settings)
     configs = {"tuned": result.cfg, args.start: start_cfg}
     for preset in args.compare:
         configs.setdefault(preset, CONFIGS[preset]())
-    summaries, episodes = {}, {}
+    summaries, episodes, done = {}, {}, {}
     for name, cfg in configs.items():
-        batch = run_batch(held_out, jaxpto.Planner(cfg, args.planner), progress=not args.no_progress)
         label = f"{args.planner} ({name})"
+        if cfg in done:     # the same config as an earlier row (tuning kept the start): its results
+            summaries[(label, args.behaviour)], episodes[label] = done[cfg]
+            print(f"[{label.upper()}] held out: the same config as {next(k for k, c in configs.items() if c == cfg)}")
+            continue
+        batch = run_batch(held_out, jaxpto.Planner(cfg, args.planner), progress=not args.no_progress)
         summaries[(label, args.behaviour)] = summarise(batch.metrics)
         episodes[label] = {k: v.tolist() for k, v in batch.metrics.items()}
+        done[cfg] = summaries[(label, args.behaviour)], episodes[label]
         print(f"[{label.upper()}] held out: {args.test} episodes in {batch.wall_s:.1f} s "
               f"(compiled in {batch.compile_s:.1f} s)", flush=True)
     print(f"\nHeld-out scenarios ('{args.behaviour}', seed {args.seed + HELD_OUT_SEED_OFFSET}), the true closed loop:")

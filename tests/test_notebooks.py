@@ -24,7 +24,7 @@ pytest.importorskip("matplotlib")
 
 NOTEBOOK_DIR = Path(__file__).resolve().parents[1] / "notebooks"
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
-EXPECTED = ("01_planning_step.ipynb", "02_paper_experiment.ipynb", "03_batched_what_if.ipynb")
+EXPECTED = ("01_planning_step.ipynb", "02_paper_experiment.ipynb", "03_batched_what_if.ipynb", "04_tuning.ipynb")
 CELL_TIMEOUT_S = 300
 
 

@@ -1,0 +1,19 @@
+"""`python -m sim tune` refuses bad arguments with a message that names the problem (the
+tuning itself is exercised by tests/test_surrogate.py and notebooks/04_tuning.ipynb)."""
+
+import subprocess
+import sys
+
+import pytest
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--train", "0"], "--train must be >= 1"),
+    (["--learning-rate", "-1"], "--learning-rate must be > 0"),
+    (["--planner", "idm-mobil"], "invalid choice"),
+    (["--params", "nope", "--train", "1", "--test", "1"], "cannot tune ['nope']"),
+])
+def test_bad_arguments_are_refused(args, message):
+    run = subprocess.run([sys.executable, "-m", "sim", "tune", *args], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 2, run.stdout + run.stderr
+    assert message in run.stderr
