@@ -54,7 +54,7 @@ from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams, objective
 from .model import NU, NX
 from .qp import (StageVectors, constraint_adjoint, constraint_curvature, constraint_values, flatten,
-                 split_multipliers, unflatten, zero_multipliers)
+                 split_multipliers, unflatten)
 from .separation import separation
 
 # the multiplier iterations of the adjoint's active rows, and their weight relative to the
@@ -79,8 +79,7 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     cfg.with_values(values)                                  # the names are checked here
     values = {k: jnp.asarray(v, jnp.float64) for k, v in values.items()}
     if multipliers is None:
-        nc = params.separation.mask.shape[0] if sqp.has_separation(params) else 0
-        multipliers = zero_multipliers(cfg.horizon, NX, NU, nc)
+        multipliers = sqp.cold_multipliers(params, cfg)
     return _solve(cfg, opts, values, params, x_init, u_init, multipliers)
 
 
@@ -203,7 +202,6 @@ def _stage_hessians(z_tail, theta, result: sqp.SQPResult, cfg):
     S (N, 2, 5) (d2L / du_k dx_k)."""
     grad = jax.grad(lambda z: _lagrangian(z, theta, result, cfg))
     xs_tail, us = z_tail
-    N = us.shape[0]
     seeds = jnp.eye(NX + NU, dtype=us.dtype)
     hvp = lambda e: jax.jvp(grad, (z_tail,), ((jnp.broadcast_to(e[:NX], xs_tail.shape),
                                                jnp.broadcast_to(e[NX:], us.shape)),))[1]

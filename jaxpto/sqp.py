@@ -111,6 +111,13 @@ def has_separation(params: OCPParams) -> bool:
     return params.separation is not None
 
 
+def cold_multipliers(params: OCPParams, cfg: PlannerConfig) -> StageVectors:
+    """Zero multipliers for the bounds (and the separation rows, if any) of this OCP: the
+    first QP's warm start when no earlier solution gives one."""
+    nc = params.separation.mask.shape[0] if has_separation(params) else 0
+    return zero_multipliers(cfg.horizon, NX, NU, nc)
+
+
 def separation_violation(xs, params: OCPParams, cfg: PlannerConfig):
     """max(0, -g) of the separation constraints on x_1..x_N, (N, M)."""
     sep = params.separation
@@ -221,8 +228,7 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     bd = _Bounds.of(cfg)
     x0 = jnp.asarray(x_init).at[0].set(params.x0)
     u0 = jnp.clip(jnp.asarray(u_init), bd.u_lo, bd.u_hi)
-    nc = params.separation.mask.shape[0] if has_separation(params) else 0
-    y0 = zero_multipliers(cfg.horizon, NX, NU, nc) if multipliers is None else multipliers
+    y0 = cold_multipliers(params, cfg) if multipliers is None else multipliers
     start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd), y0, jnp.zeros((cfg.horizon, NX)),
                      jnp.zeros(()), jnp.array(0),
                      jnp.array(0), jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
