@@ -110,24 +110,22 @@ def _solve_bwd(cfg, opts, residuals, cotangent: sqp.SQPResult):
 
     bar = jax.grad(weighted_residual, allow_int=True)(theta)
     # a failed solve (non-finite data or iterate) has no KKT point: no gradient, never NaN
-    failed = result.status == sqp.FAILED
-    values_bar, params_bar = jax.tree.map(
-        lambda b: jnp.where(failed, jnp.zeros_like(b), b) if jnp.issubdtype(b.dtype, jnp.inexact) else b, bar)
+    solved = result.status != sqp.FAILED
+    theta_bar = jax.tree.map(lambda p, b: _cotangent(p, b, solved), theta, bar)
     # the initial guess and warm start do not move a KKT point
-    return (values_bar, _float0_for_ints(params_bar, params), *jax.tree.map(_zero, (x_init, u_init, multipliers)))
+    return (*theta_bar, *jax.tree.map(_cotangent, (x_init, u_init, multipliers)))
 
 
 _solve.defvjp(_solve_fwd, _solve_bwd)
 
 
-def _zero(a):
-    a = jnp.asarray(a)
-    return jnp.zeros_like(a) if jnp.issubdtype(a.dtype, jnp.inexact) else np.zeros(a.shape, jax.dtypes.float0)
-
-
-def _float0_for_ints(bar, primal):
-    """The cotangent tree with float0 zeros where the primal is boolean or integer."""
-    return jax.tree.map(lambda b, p: b if jnp.issubdtype(jnp.asarray(p).dtype, jnp.inexact) else _zero(p), bar, primal)
+def _cotangent(primal, bar=None, keep=True):
+    """The cotangent of one primal leaf: bar where keep (a traced bool) and zeros elsewhere,
+    zeros if bar is None; float0 zeros where the primal is boolean or integer."""
+    primal = jnp.asarray(primal)
+    if not jnp.issubdtype(primal.dtype, jnp.inexact):
+        return np.zeros(primal.shape, jax.dtypes.float0)
+    return jnp.zeros_like(primal) if bar is None else jnp.where(keep, bar, jnp.zeros_like(bar))
 
 
 def _states(z_tail, params: OCPParams):
