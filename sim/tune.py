@@ -28,6 +28,7 @@ from jaxpto.geometry import LENGTH, WIDTH
 from jaxpto.planner import PlannerPolicy
 from jaxpto.precision import in_float64
 
+from .batch import AXIS
 from .behaviour import BehaviourParams
 from .scenario import Scenario
 from .surrogate import SOFTNESS, TEMPERATURE, LossWeights, episode_terms
@@ -122,9 +123,9 @@ def tune(policy: PlannerPolicy, scenarios: Scenario, names: Sequence[str] = DEFA
     devices = list(jax.local_devices() if devices is None else devices)
     n_dev = math.gcd(len(devices), int(np.shape(scenarios.ego)[0]))
     if n_dev > 1:
-        mesh = Mesh(np.array(devices[:n_dev]), ("scenarios",))
-        terms = jax.shard_map(terms, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec("scenarios")),
-                              out_specs=PartitionSpec("scenarios"), check_vma=False)
+        mesh = Mesh(np.array(devices[:n_dev]), (AXIS,))     # as `sim.run_batch` shards its chunks
+        terms = jax.shard_map(terms, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(AXIS)),
+                              out_specs=PartitionSpec(AXIS), check_vma=False)
 
     def loss(log_values, scenarios):
         per_episode = terms(log_values, scenarios)
