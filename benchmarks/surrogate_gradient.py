@@ -33,8 +33,7 @@ jax.config.update("jax_enable_x64", True)
 import jaxpto  # noqa: E402
 import sim  # noqa: E402
 from sim.cli_options import CONFIGS  # noqa: E402
-from sim.metrics import _overlaps  # noqa: E402
-from sim.surrogate import SoftPlannerPolicy, episode_loss  # noqa: E402
+from sim.surrogate import episode_terms  # noqa: E402
 from sim.tune import DEFAULT_NAMES  # noqa: E402
 
 
@@ -51,23 +50,15 @@ def main() -> None:
     args = parser.parse_args()
 
     policy = jaxpto.Planner(CONFIGS[args.start](), args.planner).policy()
-    cfg = policy.cfg
     scenarios = sim.random_scenarios(jax.random.key(args.seed), args.n,
                                      dataclasses.replace(sim.SETTINGS[args.behaviour], duration=args.duration))
 
     def run(log_values, scenarios, temperature):
         """Per-episode (loss, collided, L_long) of the closed loop at these log-parameters."""
-        values = {n: jnp.exp(v) for n, v in log_values.items()}
-        soft = SoftPlannerPolicy(policy, values, temperature)
+        terms = episode_terms(log_values, scenarios, policy, temperature)
+        return terms["total"], terms["collided"], terms["distance"]
 
-        def one(scenario):
-            rollout = sim.simulate(scenario, soft)
-            loss = episode_loss(rollout, cfg.v_goal, cfg.dt)["total"]
-            return loss, jnp.any(_overlaps(rollout.ego, rollout.svs)), rollout.ego[-1, 0] - rollout.ego[0, 0]
-
-        return jax.lax.map(one, scenarios)
-
-    point = {n: jnp.log(jnp.asarray(getattr(cfg, n), jnp.float64)) for n in args.params}
+    point = {n: jnp.log(jnp.asarray(getattr(policy.cfg, n), jnp.float64)) for n in args.params}
     timings = {}
     start = time.perf_counter()
     grad_fn = jax.jit(jax.value_and_grad(lambda lv, s: jnp.mean(run(lv, s, sim.surrogate.TEMPERATURE)[0])))

@@ -33,6 +33,7 @@ from jaxpto.road import lane_index
 
 from .closed_loop import EpisodeLog
 from .metrics import perceived_indices
+from .surrogate import LossWeights
 
 EV_COLOR = "#e62828"
 SV_PERCEIVED_COLOR = "#f0c800"
@@ -226,9 +227,9 @@ def tuning_figure(result, path) -> Path:
     loss_ax, param_ax = fig.subplots(1, 2)
     iterations = np.arange(result.loss.size)
     loss_ax.semilogy(iterations, result.loss, "k-", label="loss")
-    for name, values in result.terms.items():
-        if name != "total" and np.all(values > 0):
-            loss_ax.semilogy(iterations, values, "--", label=name + " (unweighted)")
+    for name in LossWeights._fields:
+        if np.all(result.terms[name] > 0):
+            loss_ax.semilogy(iterations, result.terms[name], "--", label=name + " (unweighted)")
     param_ax.axhline(1.0, color="0.8")
     for name, values in result.values.items():
         param_ax.semilogy(np.arange(values.size), values / values[0], label=f"{name} ({values[0]:.3g} -> {values[result.best]:.3g})")

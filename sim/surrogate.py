@@ -27,9 +27,9 @@ import jax
 import jax.numpy as jnp
 
 from jaxpto.decision import choice_weights
-from jaxpto.geometry import LENGTH, WIDTH
+from jaxpto.geometry import LENGTH, WIDTH, footprints_overlap
 from jaxpto.planner import PlannerPolicy, plan_step
-from jaxpto.model import A, OMEGA_DOT, V
+from jaxpto.model import A, OMEGA_DOT, PX, V
 
 from .behaviour import BehaviourParams
 from .closed_loop import Rollout, simulate
@@ -79,14 +79,18 @@ def soft_overlap(ego_state, svs, softness: float = SOFTNESS):
 def episode_loss(rollout: Rollout, v_goal: float, dt: float, weights: LossWeights = LossWeights(),
                  softness: float = SOFTNESS) -> dict:
     """The loss of one episode and its terms (0-d arrays): speed, collision, comfort (each as
-    in `LossWeights`, unweighted), total their weighted sum, and overlap the integral O (m^2 s).
-    v_goal (m/s), dt (s)."""
+    in `LossWeights`, unweighted), total their weighted sum; and what it stands for: overlap
+    the integral O (m^2 s), collided 1.0 if the footprints overlap at some step (else 0.0;
+    the true outcome, no gradient), distance the distance travelled along the road (L_long,
+    m). v_goal (m/s), dt (s)."""
     ego, svs, inputs = rollout.ego, rollout.svs, rollout.inputs
     overlap = dt * jnp.sum(jax.vmap(lambda x, o: jnp.sum(soft_overlap(x, o, softness)))(ego[1:], svs[1:]))
     terms = dict(
         speed=jnp.mean(((ego[1:, V] - v_goal) / v_goal) ** 2),
         collision=jnp.log1p(overlap / COLLISION_SCALE), overlap=overlap,
-        comfort=jnp.mean((inputs[:, A] / 3.0) ** 2 + (inputs[:, OMEGA_DOT] / 2.0) ** 2))
+        comfort=jnp.mean((inputs[:, A] / 3.0) ** 2 + (inputs[:, OMEGA_DOT] / 2.0) ** 2),
+        collided=jnp.any(jax.vmap(footprints_overlap)(ego[1:], svs[1:])).astype(ego.dtype),
+        distance=ego[-1, PX] - ego[0, PX])
     terms["total"] = sum(getattr(weights, name) * terms[name] for name in LossWeights._fields)
     return terms
 

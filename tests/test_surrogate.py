@@ -14,7 +14,7 @@ import jaxpto
 import sim
 from jaxpto.decision import choice_weights
 from jaxpto.geometry import footprints_overlap
-from sim.surrogate import batch_loss, soft_overlap
+from sim.surrogate import batch_loss, episode_loss, soft_overlap
 from sim.tune import DEFAULT_NAMES, bounds, tune
 
 RNG = np.random.default_rng(7)
@@ -68,6 +68,19 @@ def test_soft_overlap_vanishes_exactly_where_the_footprints_are_apart():
     # and it decays like exp(-gap / s) away from contact
     far = jnp.array([[5.6 + 1.0, 0.0, 0.0, 0.0]])
     assert float(soft_overlap(ego, far, 0.25)[0]) == pytest.approx(0.25 * math.log1p(math.exp(-4.0)) * 2.0, rel=1e-3)
+
+
+@pytest.mark.parametrize("sv_x, collided", [(15.0, 1.0), (20.0, 0.0)])
+def test_episode_loss_reports_the_true_outcome(sv_x, collided):
+    # the EV at 10 m/s for 1 s behind an SV at rest sv_x m ahead: its front reaches 10 + 2.8 m,
+    # the SV's rear is at sv_x - 2.8 m: 0.6 m into it at 15 m, 4.4 m short of it at 20 m
+    t = 0.1 * np.arange(11)
+    ego = np.c_[10.0 * t, np.zeros((11, 2)), np.full(11, 10.0), np.zeros(11)]
+    svs = np.tile([sv_x, 0.0, 0.0, 0.0], (11, 1, 1))
+    rollout = sim.closed_loop.Rollout(jnp.asarray(ego), jnp.asarray(svs), jnp.zeros((10, 2)), None)
+    terms = episode_loss(rollout, 15.0, 0.1)
+    assert float(terms["collided"]) == collided and float(terms["distance"]) == pytest.approx(10.0)
+    assert float(terms["speed"]) == pytest.approx((5.0 / 15.0) ** 2) and float(terms["comfort"]) == 0.0
 
 
 # --------------------------------------------------------------------------- gradients of an episode
