@@ -23,7 +23,7 @@ previous control step's shifted), whose nonzero entries name the sets, this take
 iterations. From nothing, it adds the violated bounds a few at a time (state bounds only
 where their violation peaks along the horizon, since activating whole arcs of several
 states at once over-determines the LQ problem). The method is not guaranteed to converge
-(the sets can cycle): it reports whether it converged within `max_iter` iterations, and
+(the sets can cycle or wander): it reports whether it converged within `max_iter` iterations, and
 `qp_step` decides what happens to a QP it has not solved (the interior-point fallback).
 """
 

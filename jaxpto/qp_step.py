@@ -4,7 +4,7 @@ name, with a status that says which method solved it.
 `SolverOptions.qp_solver` names the method: "active_set" (`active_set.solve`, warm-started
 from the previous QP's bound multipliers) or "interior_point" (`interior_point.solve`, cold).
 `SolverOptions.qp_fallback` names what solves a QP the active-set method has not solved
-within `qp_active_set_iter` iterations (its sets can cycle): "interior_point" or None. Under
+within `qp_active_set_iter` iterations (its sets can cycle or wander): "interior_point" or None. Under
 `vmap` the fallback runs only when some lane needs it (`batching.when_any`).
 """
 
