@@ -151,7 +151,12 @@ def episode_terms(log_values: Mapping, scenarios: Scenario, policy: PlannerPolic
     return jax.lax.map(one, scenarios)
 
 
+def mean_loss(terms: Mapping):
+    """(mean total loss (), terms) of a batch's `episode_terms` {name: (n,)}: what `sim.tune`
+    descends."""
+    return jnp.mean(terms["total"]), terms
+
+
 def batch_loss(log_values: Mapping, scenarios: Scenario, policy: PlannerPolicy, **options):
     """(mean total loss (), terms {name: (n,)}) of `episode_terms` (options: its keywords)."""
-    terms = episode_terms(log_values, scenarios, policy, **options)
-    return jnp.mean(terms["total"]), terms
+    return mean_loss(episode_terms(log_values, scenarios, policy, **options))

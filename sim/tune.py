@@ -31,7 +31,7 @@ from jaxpto.precision import in_float64
 from .batch import AXIS
 from .behaviour import BehaviourParams
 from .scenario import Scenario
-from .surrogate import SOFTNESS, TEMPERATURE, LossWeights, episode_terms
+from .surrogate import SOFTNESS, TEMPERATURE, LossWeights, episode_terms, mean_loss
 
 # what `python -m sim tune` tunes by default: the safety term's weight and its ellipse. (Not
 # q_v as well: the costs are invariant to scaling every weight together, and with the speed
@@ -127,10 +127,7 @@ def tune(policy: PlannerPolicy, scenarios: Scenario, names: Sequence[str] = DEFA
         terms = jax.shard_map(terms, mesh=mesh, in_specs=(PartitionSpec(), PartitionSpec(AXIS)),
                               out_specs=PartitionSpec(AXIS), check_vma=False)
 
-    def loss(log_values, scenarios):
-        per_episode = terms(log_values, scenarios)
-        return jnp.mean(per_episode["total"]), per_episode
-
+    loss = lambda log_values, scenarios: mean_loss(terms(log_values, scenarios))
     start = time.perf_counter()
     value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True)).lower(log_values, scenarios).compile()
     compile_s = time.perf_counter() - start
