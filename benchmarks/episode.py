@@ -9,7 +9,6 @@ Run:  python benchmarks/episode.py [--repeats 3]
 from __future__ import annotations
 
 import argparse
-import time
 
 import jax
 import numpy as np
@@ -34,7 +33,6 @@ def main(argv=None):
         log = sim.run_episode(scenario, planner)
         walls = [log.episode_wall_s]
         for _ in range(args.repeats - 1):
-            start = time.perf_counter()
             walls.append(sim.run_episode(scenario, planner, time_steps=False).episode_wall_s)
         wall = float(np.median(walls))
         t = log.solve_times * 1e3

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 import jaxpto
-from jaxpto import implicit, sqp
+from jaxpto import sqp
 from jaxpto.config import SolverOptions
 from jaxpto.guesses import initial_guesses
 from ocp_problems import problems
