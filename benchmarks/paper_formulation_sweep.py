@@ -17,7 +17,6 @@ row (compile separately).
 from __future__ import annotations
 
 import argparse
-import math
 
 import jax
 
@@ -28,10 +27,10 @@ jax.config.update("jax_enable_x64", True)
 
 import jaxpto  # noqa: E402
 import sim  # noqa: E402
-from jaxpto.geometry import LENGTH, WIDTH  # noqa: E402
 from sim.stats import summarise, table  # noqa: E402
+from sim.tune import BOUNDS  # noqa: E402
 
-CONTACT_ZONE = dict(ell_a=math.sqrt(2) * LENGTH, ell_b=math.sqrt(2) * WIDTH)   # as sim.tune.BOUNDS' caps
+CONTACT_ZONE = {n: BOUNDS[n][1] for n in ("ell_a", "ell_b")}   # the ellipse enclosing the contact zone
 SWEEP = {   # label -> overrides of PlannerConfig.reproduction()
     "lambda 5e5 (reproduction)": {},
     "lambda 5 (paper)": dict(safety_lambda=5.0),

@@ -27,12 +27,13 @@ import jax
 import jax.numpy as jnp
 
 from jaxpto.decision import choice_weights
-from jaxpto.geometry import LENGTH, WIDTH, footprints_overlap
+from jaxpto.geometry import LENGTH, WIDTH
 from jaxpto.planner import PlannerPolicy, plan_step
 from jaxpto.model import A, OMEGA_DOT, PX, V
 
 from .behaviour import BehaviourParams
 from .closed_loop import Rollout, simulate
+from .metrics import _overlaps
 from .scenario import Scenario
 
 # the softmin's temperature, in score units (the evaluation ranges over [0, sum of
@@ -89,7 +90,7 @@ def episode_loss(rollout: Rollout, v_goal: float, dt: float, weights: LossWeight
         speed=jnp.mean(((ego[1:, V] - v_goal) / v_goal) ** 2),
         collision=jnp.log1p(overlap / COLLISION_SCALE), overlap=overlap,
         comfort=jnp.mean((inputs[:, A] / 3.0) ** 2 + (inputs[:, OMEGA_DOT] / 2.0) ** 2),
-        collided=jnp.any(jax.vmap(footprints_overlap)(ego[1:], svs[1:])).astype(ego.dtype),
+        collided=jnp.any(_overlaps(ego, svs)).astype(ego.dtype),
         distance=ego[-1, PX] - ego[0, PX])
     terms["total"] = sum(getattr(weights, name) * terms[name] for name in LossWeights._fields)
     return terms

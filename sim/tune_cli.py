@@ -125,13 +125,13 @@ def main(argv=None) -> int:
     for name, cfg in configs.items():
         label = f"{args.planner} ({name})"
         if cfg in done:     # the same config as an earlier row (tuning kept the start): its results
-            summaries[(label, args.behaviour)], episodes[label] = done[cfg]
-            print(f"[{label.upper()}] held out: the same config as {next(k for k, c in configs.items() if c == cfg)}")
+            same, summaries[(label, args.behaviour)], episodes[label] = done[cfg]
+            print(f"[{label.upper()}] held out: the same config as {same}")
             continue
         batch = run_batch(held_out, jaxpto.Planner(cfg, args.planner), progress=not args.no_progress)
         summaries[(label, args.behaviour)] = summarise(batch.metrics)
         episodes[label] = {k: v.tolist() for k, v in batch.metrics.items()}
-        done[cfg] = summaries[(label, args.behaviour)], episodes[label]
+        done[cfg] = name, summaries[(label, args.behaviour)], episodes[label]
         print(f"[{label.upper()}] held out: {args.test} episodes in {batch.wall_s:.1f} s "
               f"(compiled in {batch.compile_s:.1f} s)", flush=True)
     print(f"\nHeld-out scenarios ('{args.behaviour}', seed {args.seed + HELD_OUT_SEED_OFFSET}), the true closed loop:")
