@@ -43,15 +43,15 @@ def record_first_qps(planner: jaxpto.Planner, ego, svs):
     the multipliers each is warm-started from (StageVectors, (K, B, ...))."""
     cfg, opts = planner.cfg, planner.options
     targets = jnp.asarray(planner.targets)
-    bd = sqp._Bounds.of(cfg)
+    bd = sqp.Bounds.of(cfg)
 
     @jax.jit
     def first_qps(memory, x, s):
         params = ocp_params(x, s, targets[:, 0], targets[:, 1], cfg)
 
-        def one(y_goal, v_ref, xs, us):     # the start of `sqp.solve`: x_0 given, inputs clipped
-            xs, us = xs.at[0].set(x), jnp.clip(us, bd.u_lo, bd.u_hi)
-            return sqp.linearise(xs, us, params._replace(y_goal=y_goal, v_ref=v_ref), cfg, opts, bd)[1]
+        def one(y_goal, v_ref, xs, us):     # the QP `sqp.solve` starts with
+            own = params._replace(y_goal=y_goal, v_ref=v_ref)
+            return sqp.linearise(*sqp.initial_point(own, xs, us, bd), own, cfg, opts, bd)[1]
 
         return jax.vmap(one)(targets[:, 0], targets[:, 1], memory.x, memory.u)
 

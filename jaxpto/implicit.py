@@ -53,8 +53,8 @@ from . import riccati, sqp
 from .config import PlannerConfig, SolverOptions
 from .costs import OCPParams, objective
 from .model import NU, NX
-from .qp import (StageVectors, constraint_adjoint, constraint_curvature, constraint_values, flatten,
-                 split_multipliers, unflatten)
+from .qp import (StageVectors, constraint_adjoint, constraint_curvature, constraint_values, flat_multipliers,
+                 flatten, has_rows, split_multipliers, unflatten)
 from .separation import separation
 
 # the multiplier iterations of the adjoint's active rows, and their weight relative to the
@@ -147,7 +147,7 @@ def _inequalities(xs, us, params: OCPParams, cfg, y: StageVectors) -> StageVecto
     """a = w - bound of every inequality the multipliers y name (0 where y = 0): the bound is
     the upper one where y > 0, the lower where y < 0; a separation row's a is g (g >= 0, y <= 0).
     x (N+1, 5) (0 at x_0), u (N, 2), c (N+1, M) or None."""
-    bd = sqp._Bounds.of(cfg)
+    bd = sqp.Bounds.of(cfg)
 
     def boxes(z, y, lo, hi):
         bound = jnp.where(y > 0.0, hi, lo)
@@ -218,19 +218,15 @@ def _adjoint(z_tail, theta, result: sqp.SQPResult, cfg, opts, z_bar):
     values, params = theta
     cfg_v = cfg.with_values(values)
     xs, us = _states(z_tail, params)
-    _, sub = sqp.linearise(xs, us, params, cfg_v, opts, sqp._Bounds.of(cfg_v))   # A, B and the rows C at z*
+    _, sub = sqp.linearise(xs, us, params, cfg_v, opts, sqp.Bounds.of(cfg_v))   # A, B and the rows C at z*
     Q, R, S = _stage_hessians(z_tail, theta, result, cfg)
-    active = _active(result, opts)
-    flat_active = flatten(active.x, active.u)
-    if active.c is not None:
-        flat_active = jnp.concatenate([flat_active, active.c.ravel()])
+    flat_active = flat_multipliers(sub, _active(result, opts))
     curvature = jnp.maximum(jnp.max(jnp.abs(jnp.diagonal(Q, axis1=-2, axis2=-1))),
                             jnp.max(jnp.abs(jnp.diagonal(R, axis1=-2, axis2=-1))))
     sigma = SIGMA_SCALE * jnp.maximum(curvature, 1.0)
     # each row's weight in units of its gradient's length (a box's is 1)
-    norms = jnp.ones(flat_active.shape[:1], us.dtype)
-    if active.c is not None:
-        norms = norms.at[Q.shape[0] * NX + us.size:].set(jnp.sum(sub.C ** 2, axis=-1).ravel())
+    norms = flat_multipliers(sub, StageVectors(jnp.ones_like(xs), jnp.ones_like(us),
+                                               jnp.sum(sub.C ** 2, axis=-1) if has_rows(sub) else None))
     weight = jnp.where(flat_active, sigma / jnp.maximum(norms, 1e-12), 0.0)
     Q_add, R_add = constraint_curvature(sub, weight)
     fac = riccati.factorize(Q + Q_add, R + R_add, S, sub.A, sub.B)

@@ -83,7 +83,7 @@ class _Iterate(NamedTuple):
     done: jax.Array
 
 
-class _Bounds(NamedTuple):
+class Bounds(NamedTuple):
     """x_lo, x_hi (5,) state bounds; u_lo, u_hi (2,) input bounds."""
 
     x_lo: jax.Array
@@ -92,7 +92,7 @@ class _Bounds(NamedTuple):
     u_hi: jax.Array
 
     @classmethod
-    def of(cls, cfg: PlannerConfig) -> "_Bounds":
+    def of(cls, cfg: PlannerConfig) -> "Bounds":
         return cls(*(jnp.asarray(b) for b in state_bounds(cfg) + input_bounds(cfg)))
 
 
@@ -124,7 +124,7 @@ def separation_violation(xs, params: OCPParams, cfg: PlannerConfig):
     return jnp.maximum(-horizon_separation(xs[1:], sep._replace(svs=sep.svs[1:]), cfg), 0.0)
 
 
-def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: _Bounds) -> MeritTerms:
+def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: Bounds) -> MeritTerms:
     """J and the defect, state-bound-violation (and separation-violation) sums and maxima of
     (xs, us)."""
     d = jnp.abs(defects(xs, us, cfg.dt))
@@ -137,7 +137,7 @@ def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: _Bounds) -> M
 
 
 def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
-              bd: _Bounds) -> tuple[QuadraticModel, StageQP]:
+              bd: Bounds) -> tuple[QuadraticModel, StageQP]:
     """The GGN model of J at (xs, us) and the QP in (dX, dU): linearised RK4 dynamics (forward
     mode), the bounds shifted to the point, state bounds soft with `opts.bound_penalty`; the
     separation constraints (if any) as general rows C_k dx_k >= -g_k, soft with
@@ -161,6 +161,27 @@ def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions
                                c_penalty=jnp.full(g.shape, opts.separation_penalty))
 
 
+def initial_point(params: OCPParams, x_init, u_init, bd: Bounds):
+    """Where `solve` starts from the guess (x_init (N+1, 5), u_init (N, 2)): x_0 replaced by
+    params.x0, the inputs clipped to their bounds."""
+    return jnp.asarray(x_init).at[0].set(params.x0), jnp.clip(jnp.asarray(u_init), bd.u_lo, bd.u_hi)
+
+
+def merit_slope(model: QuadraticModel, sub: StageQP, xs, dx, du, terms: MeritTerms, mu,
+                opts: SolverOptions, bd: Bounds):
+    """The line search's slope of the exact-penalty merit along the QP step (dx, du) from
+    xs, whose MeritTerms are `terms`: grad J' d - mu |defects|_1 + rho (|viol(x + d)|_1 -
+    |viol(x)|_1) [+ rho_sep (the separation violation the linearised rows predict at the
+    full step - the current one)]. Along a step that meets the linearised dynamics, the
+    merit's directional derivative."""
+    slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * terms.defect_sum
+             + opts.bound_penalty * (jnp.sum(bound_violation(xs + dx, bd.x_lo, bd.x_hi)) - terms.violation_sum))
+    if sub.C is None:
+        return slope
+    predicted = jnp.maximum(sub.c_lower - jnp.einsum("kmi,ki->km", sub.C, dx), 0.0)[1:]
+    return slope + opts.separation_penalty * (jnp.sum(predicted) - terms.separation_sum)
+
+
 def stationarity(model: QuadraticModel, sub: StageQP, dx, du):
     """Scaled Lagrangian gradient at the linearisation point: at the QP solution (dx, du) it
     equals -H dz, measured as ||H dz||_inf / (1 + ||grad J||_inf)."""
@@ -181,7 +202,7 @@ def termination_status(finite, stationary, terms: MeritTerms, iteration, opts: S
 
 
 def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
-             bd: _Bounds) -> _Iterate:
+             bd: Bounds) -> _Iterate:
     """One SQP iteration: QP step, merit line search, termination test."""
     xs, us, rho = it.x, it.u, opts.bound_penalty
     model, sub = linearise(xs, us, params, cfg, opts, bd)
@@ -192,11 +213,7 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
 
     mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(qp.costate)))
     rho_sep = opts.separation_penalty
-    slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * it.terms.defect_sum
-             + rho * (jnp.sum(bound_violation(xs + dx, bd.x_lo, bd.x_hi)) - it.terms.violation_sum))
-    if has_separation(params):      # the violation the linearised rows predict at the full step
-        predicted = jnp.maximum(sub.c_lower - jnp.einsum("kmi,ki->km", sub.C, dx), 0.0)[1:]
-        slope = slope + rho_sep * (jnp.sum(predicted) - it.terms.separation_sum)
+    slope = merit_slope(model, sub, xs, dx, du, it.terms, mu, opts, bd)
     point_at = lambda alpha: (xs + alpha * dx, jnp.clip(us + alpha * du, bd.u_lo, bd.u_hi))
 
     def trial(alpha):
@@ -225,9 +242,8 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     bound multipliers of a similar problem (`SQPResult.multipliers`, shifted), the first
     QP's warm start (default zero)."""
     require_float64("jaxpto's SQP solver (Planner.step_fn, Planner.policy(), sqp.solve)")
-    bd = _Bounds.of(cfg)
-    x0 = jnp.asarray(x_init).at[0].set(params.x0)
-    u0 = jnp.clip(jnp.asarray(u_init), bd.u_lo, bd.u_hi)
+    bd = Bounds.of(cfg)
+    x0, u0 = initial_point(params, x_init, u_init, bd)
     y0 = cold_multipliers(params, cfg) if multipliers is None else multipliers
     start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd), y0, jnp.zeros((cfg.horizon, NX)),
                      jnp.zeros(()), jnp.array(0),

@@ -137,7 +137,7 @@ def test_merit_slope_is_the_directional_derivative():
                      + np.array([0.0, -6.0, 0.0, 14.0, 0.0]) + 0.01 * rng.normal(size=(cfg.horizon + 1, 5)))
     xs = xs.at[0].set(x0)
     us = jnp.zeros((cfg.horizon, 2))
-    bd = sqp._Bounds.of(cfg)
+    bd = sqp.Bounds.of(cfg)
     rho, h = opts.bound_penalty, 1e-6
 
     @jax.jit
@@ -146,8 +146,7 @@ def test_merit_slope_is_the_directional_derivative():
         qp = qp_step(sub, None, opts).solution
         terms = sqp.merit_terms(xs, us, params, cfg, bd)
         mu = 1.1 * jnp.max(jnp.abs(qp.costate))
-        slope = (jnp.sum(model.gx * qp.x) + jnp.sum(model.gu * qp.u) - mu * terms.defect_sum
-                 + rho * (jnp.sum(sqp.bound_violation(xs + qp.x, bd.x_lo, bd.x_hi)) - terms.violation_sum))
+        slope = sqp.merit_slope(model, sub, xs, qp.x, qp.u, terms, mu, opts, bd)
         merit = lambda a: line_search.merit(sqp.merit_terms(xs + a * qp.x, us + a * qp.u, params, cfg, bd), mu, rho)
         return slope, (merit(h) - merit(0.0)) / h
 
