@@ -12,9 +12,10 @@ recorded QP is then solved by
     interior point   `interior_point.solve`, cold, capped at 40 iterations
 
 and the rows say how many converged (to the planner's qp_tol) and in how many iterations.
-A QP is "infeasible" when the interior point's solution violates a soft inequality (by more
-than 1e-6 in total): its linearised separation rows (or state bounds) cannot all be met
-within the input bounds, so the exact penalty's solution violates some.
+A QP is "infeasible" when the interior point's converged solution violates a soft inequality
+(by more than 1e-6 in total): its linearised separation rows (or state bounds) cannot all be
+met within the input bounds, so the exact penalty's solution violates some. A QP the interior
+point does not solve is counted in neither column (the QPs column counts it).
 
 Run:  python benchmarks/qp_convergence.py [--steps 100] [--planner pto6]
 """
@@ -75,7 +76,10 @@ def solve_all(qps, warm, tol: float):
 
 
 def report(formulation: str, solutions) -> list[str]:
-    infeasible = np.asarray(solutions["interior point"].violation) > INFEASIBLE_VIOLATION
+    reference = solutions["interior point"]
+    known = np.asarray(reference.converged)            # where the interior point says which it is
+    infeasible = known & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
+    feasible = known & ~infeasible
     rows = []
     for method, sol in solutions.items():
         converged, iterations = np.asarray(sol.converged), np.asarray(sol.iterations)
@@ -83,7 +87,7 @@ def report(formulation: str, solutions) -> list[str]:
         its = (f"{np.median(iterations[converged]):.0f} / {np.percentile(iterations[converged], 90):.0f}"
                if converged.any() else "-")
         rows.append(f"| {formulation} | {method} | {converged.size} | {100 * converged.mean():.1f} | "
-                    f"{pct(~infeasible)} | {pct(infeasible)} | {its} |")
+                    f"{pct(feasible)} | {pct(infeasible)} | {its} |")
     return rows
 
 
