@@ -36,7 +36,7 @@ from .costs import OCPParams, QuadraticModel, objective, quadratic_model
 from .line_search import MeritTerms, backtrack, merit
 from .model import NU, NX, input_bounds, rk4_step, state_bounds
 from .precision import require_float64
-from .qp import StageQP, StageVectors, gradient_scale, zero_multipliers
+from .qp import StageQP, StageVectors, gradient_scale, has_rows, zero_multipliers
 from .qp_step import qp_step
 from .separation import horizon_separation, linearised
 
@@ -176,7 +176,7 @@ def merit_slope(model: QuadraticModel, sub: StageQP, xs, dx, du, terms: MeritTer
     merit's directional derivative."""
     slope = (jnp.sum(model.gx * dx) + jnp.sum(model.gu * du) - mu * terms.defect_sum
              + opts.bound_penalty * (jnp.sum(bound_violation(xs + dx, bd.x_lo, bd.x_hi)) - terms.violation_sum))
-    if sub.C is None:
+    if not has_rows(sub):
         return slope
     predicted = jnp.maximum(sub.c_lower - jnp.einsum("kmi,ki->km", sub.C, dx), 0.0)[1:]
     return slope + opts.separation_penalty * (jnp.sum(predicted) - terms.separation_sum)
