@@ -45,10 +45,11 @@ MODES = {
 }
 
 
-def record_problems(n_steps: int):
-    """(ego (K, 5), svs (K, n, 4)) at every step of a PTO6 closed-loop episode."""
-    scenario = sim.paper_scenario()
-    log = sim.run_episode(scenario, jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto6"), time_steps=False)
+def record_problems(n_steps: int, cfg: jaxpto.PlannerConfig | None = None):
+    """(ego (K, 5), svs (K, n, 4)) at every step of a PTO6 closed-loop episode of the paper's
+    scenario, driven with cfg (default: the paper's formulation, `PlannerConfig.reproduction()`)."""
+    cfg = jaxpto.PlannerConfig.reproduction() if cfg is None else cfg
+    log = sim.run_episode(sim.paper_scenario(), jaxpto.Planner(cfg, "pto6"), time_steps=False)
     return log.ego[:-1][:n_steps], log.svs[:-1][:n_steps]
 
 

@@ -12,12 +12,20 @@ recorded QP is then solved by
     interior point   `interior_point.solve`, cold, capped at 40 iterations
 
 and the rows say how many converged (to the planner's qp_tol) and in how many iterations.
+For the safe formulation a line then says which separation rows the infeasible QPs violate
+at the interior point's solution: a lane's leader or follower (`perception.perceive_lanes`
+lists them leader first, lane by lane), from which stage on, and how many of those QPs
+already violate a row at their linearisation point.
+
+The states are those of the paper's EV (`--states paper`, the default: PTO6 in the paper's
+formulation, which drives inside the RSS distance for 61 of its 201 steps) or the safe EV's
+own (`--states safe`: PTO6 in the safe formulation, which keeps it).
 A QP is "infeasible" when the interior point's converged solution violates a soft inequality
 (by more than 1e-6 in total): its linearised separation rows (or state bounds) cannot all be
 met within the input bounds, so the exact penalty's solution violates some. A QP the interior
 point does not solve is counted in neither column (the QPs column counts it).
 
-Run:  python benchmarks/qp_convergence.py [--steps 100] [--planner pto6]
+Run:  python benchmarks/qp_convergence.py [--steps 100] [--planner pto6] [--states paper|safe]
 """
 
 from __future__ import annotations
@@ -91,21 +99,45 @@ def report(formulation: str, solutions) -> list[str]:
     return rows
 
 
+def violated_rows(qps, reference) -> str:
+    """Which separation rows the infeasible QPs violate at the interior point's solution."""
+    known = np.asarray(reference.converged)
+    infeasible = known & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
+    if not infeasible.any():
+        return "no infeasible QP"
+    flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[2:])
+    C, lower, x = flat(qps.C), flat(qps.c_lower), np.asarray(reference.x)
+    violation = np.maximum(lower - np.einsum("bkmi,bki->bkm", C, x), 0.0)[infeasible] > INFEASIBLE_VIOLATION
+    leader, follower = violation[:, :, 0::2].any((1, 2)), violation[:, :, 1::2].any((1, 2))
+    first = np.argmax(violation.any(2), axis=1)                   # stage index, 1..N
+    at_start = (lower[infeasible][:, 1:] > 0.0).any((1, 2))
+    return (f"the {infeasible.sum()} infeasible QPs violate a leader's row in {leader.sum()} and a "
+            f"follower's in {follower.sum()}, from stage {np.median(first):.0f} on (median; p10 "
+            f"{np.percentile(first, 10):.0f}, p90 {np.percentile(first, 90):.0f}, of "
+            f"{lower.shape[1] - 1}); {at_start.sum()} of them violate a row at their linearisation point")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=100, help="planning problems in the sequence")
     parser.add_argument("--planner", default="pto6")
+    parser.add_argument("--states", choices=("paper", "safe"), default="paper",
+                        help="whose closed loop the states come from: PTO6 in the paper's formulation or the safe one")
     args = parser.parse_args(argv)
-    ego, svs = record_problems(args.steps)
+    driver = {"paper": jaxpto.PlannerConfig.reproduction(), "safe": jaxpto.PlannerConfig()}[args.states]
+    ego, svs = record_problems(args.steps, driver)
     print(f"the first QP of every {args.planner.upper()} candidate at {len(ego)} steps of the paper's "
-          f"scenario; tol {PLANNER_OPTIONS.qp_tol:g}; JAX {jax.__version__} on {jax.devices()[0]}\n")
+          f"scenario, as the {args.states} formulation's PTO6 drives it; tol {PLANNER_OPTIONS.qp_tol:g}; "
+          f"JAX {jax.__version__} on {jax.devices()[0]}\n")
     print("| formulation | method | QPs | converged % | of the feasible QPs % (n) | of the infeasible QPs % (n) "
           "| iterations median / p90 (converged) |")
     print("|---|---|---|---|---|---|---|")
     for formulation, cfg in (("paper's", jaxpto.PlannerConfig.reproduction()), ("safe", jaxpto.PlannerConfig())):
         planner = jaxpto.Planner(cfg, args.planner)
-        solutions = solve_all(*record_first_qps(planner, ego, svs), PLANNER_OPTIONS.qp_tol)
+        qps, warm = record_first_qps(planner, ego, svs)
+        solutions = solve_all(qps, warm, PLANNER_OPTIONS.qp_tol)
         print("\n".join(report(formulation, solutions)), flush=True)
+    print(f"\nsafe: {violated_rows(qps, solutions['interior point'])}")
 
 
 if __name__ == "__main__":
