@@ -15,7 +15,11 @@ and the rows say how many converged (to the planner's qp_tol) and in how many it
 For the safe formulation a line then says which separation rows the infeasible QPs violate
 at the interior point's solution: a lane's leader or follower (`perception.perceive_lanes`
 lists them leader first, lane by lane), from which stage on, and how many of those QPs
-already violate a row at their linearisation point.
+already violate a row at their linearisation point; whose lane's leader it is (the EV's own
+lane, the candidate's target lane, another); how many of their linearisation points violate a
+row by more than the decision's tolerance (a candidate the decision rejected at the step
+before); and how many stay infeasible with the rows' penalty 100 times larger (the others are
+infeasible only because the penalty is not exact for them).
 
 The states are those of the paper's EV (`--states paper`, the default: PTO6 in the paper's
 formulation, which drives inside the RSS distance for 61 of its 201 steps) or the safe EV's
@@ -39,7 +43,8 @@ import numpy as np
 import jaxpto
 from jaxpto import active_set, interior_point, sqp
 from jaxpto.ocp import ocp_params
-from jaxpto.planner import PLANNER_OPTIONS
+from jaxpto.planner import PLANNER_OPTIONS, SEPARATION_TOL
+from jaxpto.road import lane_index
 from plan_step import record_problems
 
 jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceable internals (jaxpto.precision)
@@ -99,22 +104,49 @@ def report(formulation: str, solutions) -> list[str]:
     return rows
 
 
-def violated_rows(qps, reference) -> str:
-    """Which separation rows the infeasible QPs violate at the interior point's solution."""
+def violated_rows(qps, reference, ego, planner: jaxpto.Planner) -> list[str]:
+    """Which separation rows the infeasible QPs violate at the interior point's solution,
+    whose lane's leader that is, and how violated their linearisation points already are."""
     known = np.asarray(reference.converged)
     infeasible = known & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
     if not infeasible.any():
-        return "no infeasible QP"
+        return ["no infeasible QP"]
     flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[2:])
     C, lower, x = flat(qps.C), flat(qps.c_lower), np.asarray(reference.x)
     violation = np.maximum(lower - np.einsum("bkmi,bki->bkm", C, x), 0.0)[infeasible] > INFEASIBLE_VIOLATION
     leader, follower = violation[:, :, 0::2].any((1, 2)), violation[:, :, 1::2].any((1, 2))
     first = np.argmax(violation.any(2), axis=1)                   # stage index, 1..N
-    at_start = (lower[infeasible][:, 1:] > 0.0).any((1, 2))
-    return (f"the {infeasible.sum()} infeasible QPs violate a leader's row in {leader.sum()} and a "
+    start = np.maximum(lower[infeasible][:, 1:].max((1, 2)), 0.0)   # -g at the linearisation point
+    # the lanes (right to left, as perception.perceive_lanes orders its slots) of the violated leaders
+    lanes = planner.cfg.lanes
+    B = len(planner.targets)
+    own = np.repeat(np.asarray(lane_index(np.asarray(ego)[:, 1], lanes)), B)[infeasible]
+    target = np.tile(np.asarray(lane_index(np.asarray(planner.targets)[:, 0], lanes)), len(ego))[infeasible]
+    leaders = violation[:, :, 0::2].any(1)                          # (n, L)
+    rows = np.arange(leaders.shape[0])
+    own_leader = leaders[rows, own]
+    target_leader = leaders[rows, target] & ~own_leader
+    return [f"the {infeasible.sum()} infeasible QPs violate a leader's row in {leader.sum()} and a "
             f"follower's in {follower.sum()}, from stage {np.median(first):.0f} on (median; p10 "
             f"{np.percentile(first, 10):.0f}, p90 {np.percentile(first, 90):.0f}, of "
-            f"{lower.shape[1] - 1}); {at_start.sum()} of them violate a row at their linearisation point")
+            f"{lower.shape[1] - 1}); {(start > 0).sum()} of them violate a row at their linearisation point",
+            f"the violated leaders: the EV's own lane's in {own_leader.sum()}, else the candidate's target "
+            f"lane's in {target_leader.sum()}, else another's in {(leader & ~own_leader & ~target_leader).sum()}",
+            f"at their linearisation point (the candidate's warm start) {(start > SEPARATION_TOL).sum()} violate a "
+            f"row by more than the decision's SEPARATION_TOL = {SEPARATION_TOL:g} (-g; median {np.median(start):.3g})"]
+
+
+def stay_infeasible(qps, reference, scale: float) -> str:
+    """How many of the infeasible QPs stay infeasible with their rows' penalty times `scale`
+    (the rest were infeasible only because the penalty is not exact for them)."""
+    flat = lambda tree: jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), tree)
+    qps = flat(qps)
+    infeasible = np.asarray(reference.converged) & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
+    scaled = qps._replace(c_penalty=qps.c_penalty * scale)
+    sol = jax.jit(jax.vmap(lambda q: interior_point.solve(q, 60, PLANNER_OPTIONS.qp_tol)))(scaled)
+    still = np.asarray(sol.violation)[infeasible] > INFEASIBLE_VIOLATION
+    return (f"with the separation penalty x{scale:g}, {still.sum()} of the {infeasible.sum()} stay infeasible "
+            f"(the interior point, 60 iterations: {100 * np.asarray(sol.converged)[infeasible].mean():.1f} % converged)")
 
 
 def main(argv=None):
@@ -137,7 +169,8 @@ def main(argv=None):
         qps, warm = record_first_qps(planner, ego, svs)
         solutions = solve_all(qps, warm, PLANNER_OPTIONS.qp_tol)
         print("\n".join(report(formulation, solutions)), flush=True)
-    print(f"\nsafe: {violated_rows(qps, solutions['interior point'])}")
+    print("\nsafe: " + "\nsafe: ".join(violated_rows(qps, solutions["interior point"], ego, planner)))
+    print(f"safe: {stay_infeasible(qps, solutions['interior point'], 100.0)}")
 
 
 if __name__ == "__main__":
