@@ -79,9 +79,19 @@ def record_first_qps(planner: jaxpto.Planner, ego, svs):
     return stack(qps), stack(warm)
 
 
+def flat(tree):
+    """The (K, B, ...) leaves of a pytree as (K * B, ...)."""
+    return jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), tree)
+
+
+def infeasible_qps(reference):
+    """(K * B,) bool: the QPs whose interior-point solution converged and violates a soft
+    inequality (reference: the interior point's QPSolution over the flattened QPs)."""
+    return np.asarray(reference.converged) & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
+
+
 def solve_all(qps, warm, tol: float):
     """{method: QPSolution} over the flattened (K * B) QPs."""
-    flat = lambda tree: jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), tree)
     qps, warm = flat(qps), flat(warm)
     active = lambda cap: jax.jit(jax.vmap(lambda q, y: active_set.solve(q, y, cap, tol)))(qps, warm)
     return {"active set x12": active(PLANNER_OPTIONS.qp_active_set_iter), "active set x60": active(60),
@@ -91,7 +101,7 @@ def solve_all(qps, warm, tol: float):
 def report(formulation: str, solutions) -> list[str]:
     reference = solutions["interior point"]
     known = np.asarray(reference.converged)            # where the interior point says which it is
-    infeasible = known & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
+    infeasible = infeasible_qps(reference)
     feasible = known & ~infeasible
     rows = []
     for method, sol in solutions.items():
@@ -107,22 +117,20 @@ def report(formulation: str, solutions) -> list[str]:
 def violated_rows(qps, reference, ego, planner: jaxpto.Planner) -> list[str]:
     """Which separation rows the infeasible QPs violate at the interior point's solution,
     whose lane's leader that is, and how violated their linearisation points already are."""
-    known = np.asarray(reference.converged)
-    infeasible = known & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
+    infeasible = infeasible_qps(reference)
     if not infeasible.any():
         return ["no infeasible QP"]
-    flat = lambda a: np.asarray(a).reshape((-1,) + a.shape[2:])
-    C, lower, x = flat(qps.C), flat(qps.c_lower), np.asarray(reference.x)
+    C, lower, x = np.asarray(flat(qps.C)), np.asarray(flat(qps.c_lower)), np.asarray(reference.x)
     violation = np.maximum(lower - np.einsum("bkmi,bki->bkm", C, x), 0.0)[infeasible] > INFEASIBLE_VIOLATION
-    leader, follower = violation[:, :, 0::2].any((1, 2)), violation[:, :, 1::2].any((1, 2))
+    leaders = violation[:, :, 0::2].any(1)                          # (n, L): per lane, right to left
+    leader, follower = leaders.any(1), violation[:, :, 1::2].any((1, 2))
     first = np.argmax(violation.any(2), axis=1)                   # stage index, 1..N
     start = np.maximum(lower[infeasible][:, 1:].max((1, 2)), 0.0)   # -g at the linearisation point
-    # the lanes (right to left, as perception.perceive_lanes orders its slots) of the violated leaders
+    # the EV's lane and each candidate's target lane, as indices into those slots
     lanes = planner.cfg.lanes
     B = len(planner.targets)
     own = np.repeat(np.asarray(lane_index(np.asarray(ego)[:, 1], lanes)), B)[infeasible]
     target = np.tile(np.asarray(lane_index(np.asarray(planner.targets)[:, 0], lanes)), len(ego))[infeasible]
-    leaders = violation[:, :, 0::2].any(1)                          # (n, L)
     rows = np.arange(leaders.shape[0])
     own_leader = leaders[rows, own]
     target_leader = leaders[rows, target] & ~own_leader
@@ -139,9 +147,7 @@ def violated_rows(qps, reference, ego, planner: jaxpto.Planner) -> list[str]:
 def stay_infeasible(qps, reference, scale: float) -> str:
     """How many of the infeasible QPs stay infeasible with their rows' penalty times `scale`
     (the rest were infeasible only because the penalty is not exact for them)."""
-    flat = lambda tree: jax.tree.map(lambda a: a.reshape((-1,) + a.shape[2:]), tree)
-    qps = flat(qps)
-    infeasible = np.asarray(reference.converged) & (np.asarray(reference.violation) > INFEASIBLE_VIOLATION)
+    qps, infeasible = flat(qps), infeasible_qps(reference)
     scaled = qps._replace(c_penalty=qps.c_penalty * scale)
     sol = jax.jit(jax.vmap(lambda q: interior_point.solve(q, 60, PLANNER_OPTIONS.qp_tol)))(scaled)
     still = np.asarray(sol.violation)[infeasible] > INFEASIBLE_VIOLATION
