@@ -10,17 +10,22 @@ car would call it at 10 Hz) in several modes:
     converged   SolverOptions(): SQP to full convergence
     cold        the default mode, memory reset before every step (no warm start)
 
-all with the paper's formulation (`PlannerConfig.reproduction()`), then the default mode of
-the safe formulation (`PlannerConfig()`, row "safe", with its ratio to the paper's default
-mode), and the same problems are solved by CasADi + IPOPT (exact Hessian, MUMPS), one
-candidate after another, each warm-started from its own previous solution shifted by one step.
+    serial      the default mode with `qp_fallback_serial` = --serial: the QP fallback solves
+                the few candidates that need it one after another, not the whole batch
+
+all with the paper's formulation (`PlannerConfig.reproduction()`), then the default and the
+serial mode of the safe formulation (`PlannerConfig()`, rows "safe" and "safe serial", with
+their ratios to the paper's default and serial modes), and the same problems are solved by
+CasADi + IPOPT (exact Hessian, MUMPS), one candidate after another, each warm-started from
+its own previous solution shifted by one step.
 Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6] [--no-ipopt]
-(needs the `test` extra for casadi).
+[--serial 3] (needs the `test` extra for casadi).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import pathlib
 import sys
 import time
@@ -31,6 +36,7 @@ import numpy as np
 import jaxpto
 import sim
 from jaxpto.ocp import ocp_params
+from jaxpto.planner import PLANNER_OPTIONS
 from jaxpto.sqp import shift
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
@@ -102,7 +108,9 @@ def main(argv=None):
     parser.add_argument("--planners", default="pto1,pto3,pto6")
     parser.add_argument("--ipopt-tol", type=float, default=1e-8)
     parser.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT rows (and ratios)")
+    parser.add_argument("--serial", type=int, default=3, help="qp_fallback_serial of the serial rows")
     args = parser.parse_args(argv)
+    serial = dataclasses.replace(PLANNER_OPTIONS, qp_fallback_serial=args.serial)
     cfg = jaxpto.PlannerConfig.reproduction()
     ego, svs = record_problems(args.steps)
     print(f"{len(ego)} planning problems from the paper's scenario; JAX {jax.__version__} on "
@@ -116,15 +124,17 @@ def main(argv=None):
             ipopt_times, failures = time_ipopt(reference.targets, ego, svs, cfg, args.ipopt_tol)
             ipopt_median = np.median(ipopt_times) * 1e3
         medians = {}
-        for mode, options in MODES.items():
+        for mode, options in {**MODES, "serial": serial}.items():
             times, compile_s = time_planner(jaxpto.Planner(cfg, name, options=options), ego, svs)
             medians[mode] = np.median(times)
             print(row(name, mode, times, compile_s, ipopt_median), flush=True)
         times, _ = time_planner(reference, ego, svs, cold=True)
         print(row(name, "cold", times, None, ipopt_median))
-        times, compile_s = time_planner(jaxpto.Planner(jaxpto.PlannerConfig(), name), ego, svs)
-        print(row(name, "safe", times, compile_s, ipopt_median)
-              + f" safe / paper default: {np.median(times) / medians['default']:.2f}x", flush=True)
+        for mode, options in (("safe", None), ("safe serial", serial)):
+            times, compile_s = time_planner(jaxpto.Planner(jaxpto.PlannerConfig(), name, options=options), ego, svs)
+            print(row(name, mode, times, compile_s, ipopt_median)
+                  + f" / paper default: {np.median(times) / medians['default']:.2f}x"
+                  + f", / paper serial: {np.median(times) / medians['serial']:.2f}x", flush=True)
         if not args.no_ipopt:
             print(row(name, f"IPOPT x{len(reference.targets)}", ipopt_times) + f" ({failures} failed solves)",
                   flush=True)

@@ -195,6 +195,13 @@ class SolverOptions:
     qp_fallback    what solves a QP the active-set method has not solved: "interior_point"
                    or None (the SQP then takes the active-set method's last iterate).
     qp_active_set_iter  active-set iteration cap of each QP before the fallback.
+    qp_fallback_serial  under `vmap` (the planner's candidates), when at most this many QPs of
+                   the batch need the fallback, it solves them one after another instead of
+                   solving the whole batch (`batching.when_any`); 0: the whole batch. On a CPU
+                   the batch costs about the sum of its lanes, so this is cheaper there (2
+                   cuts the safe PTO6 step by about a third: README, "The safe
+                   formulation"); on a GPU, or under a further vmap (`sim.run_batch`), keep
+                   0. It changes the iterates only by round-off.
     qp_max_iter    interior-point iteration cap of each QP.
     qp_tol         QP tolerance on its scaled KKT residuals and complementarity.
     ls_steps       number of backtracking step sizes tried (1, 1/2, ... 1/2^(ls_steps-1)).
@@ -210,6 +217,7 @@ class SolverOptions:
     qp_solver: str = "active_set"
     qp_fallback: str | None = "interior_point"
     qp_active_set_iter: int = 12
+    qp_fallback_serial: int = 0
     qp_max_iter: int = 40
     qp_tol: float = 1e-9
     ls_steps: int = 12
@@ -226,9 +234,9 @@ class SolverOptions:
             raise ValueError(f"qp_solver must be 'active_set' or 'interior_point', got {self.qp_solver!r}")
         if self.qp_fallback not in ("interior_point", None):
             raise ValueError(f"qp_fallback must be 'interior_point' or None, got {self.qp_fallback!r}")
-        for name in ("max_iter", "qp_active_set_iter", "qp_max_iter", "ls_steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an int >= 1, got {value!r}")
+        for name in ("max_iter", "qp_active_set_iter", "qp_max_iter", "ls_steps", "qp_fallback_serial"):
+            value, least = getattr(self, name), 0 if name == "qp_fallback_serial" else 1
+            if isinstance(value, bool) or not isinstance(value, int) or value < least:
+                raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
         for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty", "separation_penalty"):
             check_positive(name, getattr(self, name))

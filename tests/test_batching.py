@@ -64,3 +64,38 @@ def test_nested_vmap_and_unbatched_arguments():
     fn = lambda x, y: jnp.cumsum(x) * y
     out = jax.jit(jax.vmap(jax.vmap(lambda a, x: when_any(a, fn, x, 3.0))))(active, x)
     np.testing.assert_allclose(out, np.where(active[..., None], np.cumsum(x, axis=-1) * 3.0, 0.0))
+
+
+@pytest.mark.parametrize("n_active", [0, 1, 2, 3, 5])
+def test_serial_lanes_equal_the_batched_ones(n_active):
+    """serial_up_to: up to that many active lanes run fn one after another, more the whole
+    batch; either way each active lane gets fn of its own arguments (the batched values, to
+    round-off) and the others zeros."""
+    rng = np.random.default_rng(n_active)
+    x, y = rng.normal(size=(5, 3)), rng.normal(size=5)
+    active = np.zeros(5, bool)
+    active[rng.permutation(5)[:n_active]] = True
+    fn = lambda x, y: {"a": jnp.cumsum(jnp.sin(x)) * y, "b": jnp.sum(x ** 2) + y}
+    batched = jax.jit(jax.vmap(lambda a, x, y: when_any(a, fn, x, y)))(active, x, y)
+    serial = jax.jit(jax.vmap(lambda a, x, y: when_any(a, fn, x, y, serial_up_to=3)))(active, x, y)
+    for key in ("a", "b"):
+        np.testing.assert_allclose(serial[key], batched[key], rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(serial["a"], np.where(active[:, None], np.cumsum(np.sin(x), axis=1) * y[:, None], 0.0),
+                               rtol=1e-14, atol=1e-14)
+    np.testing.assert_allclose(serial["b"], np.where(active, np.sum(x ** 2, axis=1) + y, 0.0), rtol=1e-14)
+
+
+def test_serial_lanes_run_fn_once_each():
+    """With two active lanes of six, fn runs unbatched twice (a host callback per call of the
+    unbatched fn; batched, one call reports every lane at once)."""
+    calls = []
+
+    def fn(x):
+        jax.debug.callback(lambda v: calls.append(np.shape(v)), x)
+        return 2.0 * x
+
+    active = np.array([False, True, False, False, True, False])
+    out = jax.jit(jax.vmap(lambda a, x: when_any(a, fn, x, serial_up_to=2)))(active, jnp.arange(6.0))
+    jax.block_until_ready(out)
+    np.testing.assert_array_equal(out, np.where(active, 2.0 * np.arange(6.0), 0.0))
+    assert calls == [(), ()], calls

@@ -2,6 +2,8 @@
 the merit line search (`line_search`), the termination rule (`sqp.termination_status`); and the
 SQP's merit slope against finite differences."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -55,15 +57,17 @@ def test_a_warm_started_qp_is_solved_by_the_active_set_method():
     np.testing.assert_allclose(warm.solution.u, cold.solution.u, atol=1e-6)
 
 
-def test_batched_lanes_with_and_without_fallback_equal_their_own_steps():
+@pytest.mark.parametrize("serial", [0, 1])
+def test_batched_lanes_with_and_without_fallback_equal_their_own_steps(serial):
     """Lane 0 warm-started at its solution (no fallback), lane 1 cold and capped (falls back):
-    the fallback then runs for the batch (`batching.when_any`), and each lane still gets its
-    own solution and status."""
+    the fallback then runs for the batch (`batching.when_any`), or for lane 1 alone
+    (`qp_fallback_serial`), and each lane still gets its own solution and status."""
     warm_qp, cold_qp = random_qp(1), random_qp(2)
     start = exact(warm_qp).multipliers
     qps = jax.tree.map(lambda a, b: jnp.stack([a, b]), warm_qp, cold_qp)
     y = jax.tree.map(lambda a: jnp.stack([a, jnp.zeros_like(a)]), start)
-    batched = jax.jit(jax.vmap(lambda qp, y: qp_step(qp, y, CAPPED)))(qps, y)
+    opts = dataclasses.replace(CAPPED, qp_fallback_serial=serial)
+    batched = jax.jit(jax.vmap(lambda qp, y: qp_step(qp, y, opts)))(qps, y)
     for lane, (qp, y_lane) in enumerate([(warm_qp, start), (cold_qp, None)]):
         own = step(qp, y_lane, CAPPED)
         assert int(batched.status[lane]) == int(own.status)

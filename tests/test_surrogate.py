@@ -95,8 +95,10 @@ def episode_loss_fn():
     policy = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto3", options=CONVERGED).policy()
     scenario = dataclasses.replace(sim.paper_scenario(), duration=1.0)
     batch = sim.stack_scenarios([scenario])
-    loss = lambda log_values: batch_loss(log_values, batch, policy)[0]
-    return policy, jax.jit(loss), jax.jit(jax.grad(loss))
+    # one compiled program: the finite differences use its values (tracing and compiling a
+    # second one for the loss alone costs more than computing the gradient with each value)
+    value_and_grad = jax.jit(jax.value_and_grad(lambda log_values: batch_loss(log_values, batch, policy)[0]))
+    return policy, lambda log_values: value_and_grad(log_values)[0], lambda log_values: value_and_grad(log_values)[1]
 
 
 def test_episode_gradient_matches_central_differences(episode_loss_fn):
