@@ -19,7 +19,7 @@ their ratios to the paper's default and serial modes), and the same problems are
 CasADi + IPOPT (exact Hessian, MUMPS), one candidate after another, each warm-started from
 its own previous solution shifted by one step.
 Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6] [--no-ipopt]
-[--serial 3] (needs the `test` extra for casadi).
+[--serial 2] (needs the `test` extra for casadi).
 """
 
 from __future__ import annotations
@@ -108,7 +108,7 @@ def main(argv=None):
     parser.add_argument("--planners", default="pto1,pto3,pto6")
     parser.add_argument("--ipopt-tol", type=float, default=1e-8)
     parser.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT rows (and ratios)")
-    parser.add_argument("--serial", type=int, default=3, help="qp_fallback_serial of the serial rows")
+    parser.add_argument("--serial", type=int, default=2, help="qp_fallback_serial of the serial rows")
     args = parser.parse_args(argv)
     serial = dataclasses.replace(PLANNER_OPTIONS, qp_fallback_serial=args.serial)
     cfg = jaxpto.PlannerConfig.reproduction()
