@@ -234,8 +234,9 @@ class SolverOptions:
             raise ValueError(f"qp_solver must be 'active_set' or 'interior_point', got {self.qp_solver!r}")
         if self.qp_fallback not in ("interior_point", None):
             raise ValueError(f"qp_fallback must be 'interior_point' or None, got {self.qp_fallback!r}")
-        for name in ("max_iter", "qp_active_set_iter", "qp_max_iter", "ls_steps", "qp_fallback_serial"):
-            value, least = getattr(self, name), 0 if name == "qp_fallback_serial" else 1
+        for name, least in (("max_iter", 1), ("qp_active_set_iter", 1), ("qp_max_iter", 1), ("ls_steps", 1),
+                            ("qp_fallback_serial", 0)):
+            value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
         for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty", "separation_penalty"):

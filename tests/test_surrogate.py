@@ -97,23 +97,24 @@ def episode_loss_fn():
     batch = sim.stack_scenarios([scenario])
     # one compiled program: the finite differences use its values (tracing and compiling a
     # second one for the loss alone costs more than computing the gradient with each value)
-    value_and_grad = jax.jit(jax.value_and_grad(lambda log_values: batch_loss(log_values, batch, policy)[0]))
-    return policy, lambda log_values: value_and_grad(log_values)[0], lambda log_values: value_and_grad(log_values)[1]
+    return policy, jax.jit(jax.value_and_grad(lambda log_values: batch_loss(log_values, batch, policy)[0]))
 
 
 def test_episode_gradient_matches_central_differences(episode_loss_fn):
-    policy, loss, grad = episode_loss_fn
+    policy, value_and_grad = episode_loss_fn
+    loss = lambda log_values: float(value_and_grad(log_values)[0])
     names = ("safety_lambda", "ell_a", "ell_b", "q_v", "r_a")
     point = {n: jnp.log(jnp.asarray(getattr(policy.cfg, n), jnp.float64)) for n in names}
-    g = grad(point)
-    assert float(loss(point)) > 0 and all(np.isfinite(float(v)) for v in g.values())
+    value, g = value_and_grad(point)
+    value = float(value)
+    assert value > 0 and all(np.isfinite(float(v)) for v in g.values())
     for trial in range(3):
         direction = {n: jnp.asarray(RNG.normal()) for n in names}
         step = 1e-5
         shifted = lambda sign: {n: point[n] + sign * step * direction[n] for n in names}
-        fd = (float(loss(shifted(1))) - float(loss(shifted(-1)))) / (2 * step)
+        fd = (loss(shifted(1)) - loss(shifted(-1))) / (2 * step)
         exact = sum(float(g[n] * direction[n]) for n in names)
-        assert exact == pytest.approx(fd, rel=1e-4, abs=1e-9 * abs(float(loss(point)))), (trial, exact, fd)
+        assert exact == pytest.approx(fd, rel=1e-4, abs=1e-9 * abs(value)), (trial, exact, fd)
 
 
 # --------------------------------------------------------------------------- tuning
