@@ -13,13 +13,15 @@ car would call it at 10 Hz) in several modes:
     serial      the default mode with `qp_fallback_serial` = --serial: the QP fallback solves
                 the few candidates that need it one after another, not the whole batch
 
-all with the paper's formulation (`PlannerConfig.reproduction()`), then the default and the
-serial mode of the safe formulation (`PlannerConfig()`, rows "safe" and "safe serial", with
-their ratios to the paper's default and serial modes), and the same problems are solved by
+all with the paper's formulation (`PlannerConfig.reproduction()`), then the safe formulation
+(`PlannerConfig()`) in the default and the serial mode (rows "safe" and "safe serial") and
+in both with `qp_fallback_marks_violated` and the interior point's cap at --marks-cap
+(rows "safe marks" and "safe serial marks"), with their ratios to the paper's default and
+serial modes, and the same problems are solved by
 CasADi + IPOPT (exact Hessian, MUMPS), one candidate after another, each warm-started from
 its own previous solution shifted by one step.
 Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6] [--no-ipopt]
-[--serial 2] (needs the `test` extra for casadi).
+[--serial 2] [--marks-cap 25] (needs the `test` extra for casadi).
 """
 
 from __future__ import annotations
@@ -99,7 +101,7 @@ def row(name, mode, times, compile_s=None, baseline=None):
     median, p90 = np.median(times) * 1e3, np.percentile(times, 90) * 1e3
     ratio = "" if baseline is None else f"{baseline / median:9.1f}x"
     compile_txt = "" if compile_s is None else f"{compile_s:9.2f}"
-    return f"| {name:5s} | {mode:14s} | {median:9.3f} | {p90:9.3f} | {compile_txt:>9s} | {ratio:>10s} |"
+    return f"| {name:5s} | {mode:17s} | {median:9.3f} | {p90:9.3f} | {compile_txt:>9s} | {ratio:>10s} |"
 
 
 def main(argv=None):
@@ -109,13 +111,17 @@ def main(argv=None):
     parser.add_argument("--ipopt-tol", type=float, default=1e-8)
     parser.add_argument("--no-ipopt", action="store_true", help="skip the IPOPT rows (and ratios)")
     parser.add_argument("--serial", type=int, default=2, help="qp_fallback_serial of the serial rows")
+    parser.add_argument("--marks-cap", type=int, default=25, help="qp_max_iter of the marks rows")
     args = parser.parse_args(argv)
     serial = dataclasses.replace(PLANNER_OPTIONS, qp_fallback_serial=args.serial)
+    marks = dataclasses.replace(PLANNER_OPTIONS, qp_fallback_marks_violated=True, qp_max_iter=args.marks_cap)
+    safe_modes = {"safe": None, "safe serial": serial, "safe marks": marks,
+                  "safe serial marks": dataclasses.replace(marks, qp_fallback_serial=args.serial)}
     cfg = jaxpto.PlannerConfig.reproduction()
     ego, svs = record_problems(args.steps)
     print(f"{len(ego)} planning problems from the paper's scenario; JAX {jax.__version__} on "
           f"{jax.devices()[0]}; IPOPT tol {args.ipopt_tol:g}, warm-started from its shifted solution\n")
-    print("| plan. | mode           | median ms |    p90 ms | compile s | IPOPT/ours |")
+    print("| plan. | mode              | median ms |    p90 ms | compile s | IPOPT/ours |")
     print("|---|---|---|---|---|---|")
     for name in args.planners.split(","):
         reference = jaxpto.Planner(cfg, name)
@@ -130,7 +136,7 @@ def main(argv=None):
             print(row(name, mode, times, compile_s, ipopt_median), flush=True)
         times, _ = time_planner(reference, ego, svs, cold=True)
         print(row(name, "cold", times, None, ipopt_median))
-        for mode, options in (("safe", None), ("safe serial", serial)):
+        for mode, options in safe_modes.items():
             times, compile_s = time_planner(jaxpto.Planner(jaxpto.PlannerConfig(), name, options=options), ego, svs)
             print(row(name, mode, times, compile_s, ipopt_median)
                   + f" / paper default: {np.median(times) / medians['default']:.2f}x"

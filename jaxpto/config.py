@@ -202,6 +202,14 @@ class SolverOptions:
                    cuts the safe PTO6 step by about a third: README, "The safe
                    formulation"); on a GPU, or under a further vmap (`sim.run_batch`), keep
                    0. It changes the iterates only by round-off.
+    qp_fallback_marks_violated  the fallback's multipliers name its active set for the
+                   active-set method (the next QP's warm start). With True a soft side that
+                   its solution violates gets the penalty itself as its multiplier, which the
+                   active-set method reads as violated; the interior point's own multiplier
+                   there only approaches the penalty, so with False (the default: every result
+                   in the README) the side is handed on as active and imposed. Warm-started at
+                   the fallback's solution of an infeasible QP, the active-set method then
+                   fails, and with True it stops after one iteration (tests/test_sqp.py).
     qp_max_iter    interior-point iteration cap of each QP.
     qp_tol         QP tolerance on its scaled KKT residuals and complementarity.
     ls_steps       number of backtracking step sizes tried (1, 1/2, ... 1/2^(ls_steps-1)).
@@ -218,6 +226,7 @@ class SolverOptions:
     qp_fallback: str | None = "interior_point"
     qp_active_set_iter: int = 12
     qp_fallback_serial: int = 0
+    qp_fallback_marks_violated: bool = False
     qp_max_iter: int = 40
     qp_tol: float = 1e-9
     ls_steps: int = 12
@@ -234,6 +243,8 @@ class SolverOptions:
             raise ValueError(f"qp_solver must be 'active_set' or 'interior_point', got {self.qp_solver!r}")
         if self.qp_fallback not in ("interior_point", None):
             raise ValueError(f"qp_fallback must be 'interior_point' or None, got {self.qp_fallback!r}")
+        if not isinstance(self.qp_fallback_marks_violated, bool):
+            raise ValueError(f"qp_fallback_marks_violated must be a bool, got {self.qp_fallback_marks_violated!r}")
         for name, least in (("max_iter", 1), ("qp_active_set_iter", 1), ("qp_max_iter", 1), ("ls_steps", 1),
                             ("qp_fallback_serial", 0)):
             value = getattr(self, name)

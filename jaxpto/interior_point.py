@@ -153,7 +153,7 @@ def _iterate(qp: StageQP, sd: _Sides, st: _State) -> _State:
 
 
 def solve(qp: StageQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, active=True,
-          active_set_multipliers: bool = False) -> QPSolution:
+          active_set_multipliers: bool = False, violated_at_penalty: bool = False) -> QPSolution:
     """Solve the QP to tolerance `tol` on the scaled KKT residual, in at most `max_iter`
     iterations. z_init: optional flat initial primal (default zero). active: a traced bool;
     where False no iteration runs (for `batching.when_any`, under which the lanes that do not
@@ -162,7 +162,10 @@ def solve(qp: StageQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, acti
     active_set_multipliers: an interior point's bound multipliers are small but nonzero off
     the bounds; with True they are zeroed where z lies more than 1e-6 (1 + max |bound|) inside
     a side, so that their nonzero entries name the active set (the warm start of an active-set
-    solve, `qp_step`'s fallback)."""
+    solve, `qp_step`'s fallback). violated_at_penalty (with active_set_multipliers): a soft
+    side that z violates by more than that gets the penalty itself, which `active_set` reads
+    as violated; the interior point's multiplier there only approaches it (from below), which
+    `active_set` would read as active."""
     sd = _sides(qp)
     nx = qp.q.shape[-1]
     z0 = (jnp.zeros(qp.q.size + qp.r.size, qp.q.dtype) if z_init is None else z_init).at[:nx].set(qp.x_init)
@@ -181,7 +184,10 @@ def solve(qp: StageQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, acti
     lam = jnp.where(has, state.lam, 0.0)
     if active_set_multipliers:
         near = 1e-6 * (1.0 + jnp.maximum(jnp.abs(sd.bound0[0]), jnp.abs(sd.bound0[1])))    # (n_w,)
-        lam = jnp.where(sd.sign * (constraint_values(qp, state.z) - sd.bound0) <= near, lam, 0.0)
+        inside = sd.sign * (constraint_values(qp, state.z) - sd.bound0)      # (2, n_w), >= 0 within
+        lam = jnp.where(inside <= near, lam, 0.0)
+        if violated_at_penalty:
+            lam = jnp.where(sd.has_soft & (inside < -near), sd.rho, lam)
     return QPSolution(x, u, state.costate, split_multipliers(qp, lam[1] - lam[0]),
                       jnp.sum(jnp.where(has_soft, state.xi, 0.0)), state.iteration,
                       state.residual <= tol, state.residual)

@@ -6,7 +6,9 @@ from the previous QP's bound multipliers) or "interior_point" (`interior_point.s
 `SolverOptions.qp_fallback` names what solves a QP the active-set method has not solved
 within `qp_active_set_iter` iterations (its sets can cycle or wander): "interior_point" or None. Under
 `vmap` the fallback runs only when some lane needs it (`batching.when_any`), for the whole batch
-or, when at most `qp_fallback_serial` lanes need it, for them one after another.
+or, when at most `qp_fallback_serial` lanes need it, for them one after another. The
+fallback's multipliers, the next QP's warm start, name its active set
+(`qp_fallback_marks_violated`: its violated soft sides too).
 """
 
 from __future__ import annotations
@@ -48,7 +50,8 @@ def qp_step(qp: StageQP, warm_start: StageVectors | None, opts: SolverOptions) -
         return QPStep(sol, jnp.where(sol.converged, QP_SOLVED, QP_NOT_SOLVED))
     needed = ~sol.converged
     fallback = when_any(needed, lambda qp, active: interior_point.solve(
-        qp, opts.qp_max_iter, opts.qp_tol, active=active, active_set_multipliers=True), qp, needed,
+        qp, opts.qp_max_iter, opts.qp_tol, active=active, active_set_multipliers=True,
+        violated_at_penalty=opts.qp_fallback_marks_violated), qp, needed,
         serial_up_to=opts.qp_fallback_serial)
     solution = jax.tree.map(lambda a, b: jnp.where(needed, b, a), sol, fallback)
     solution = solution._replace(iterations=sol.iterations + fallback.iterations,

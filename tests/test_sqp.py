@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import jaxpto
-from jaxpto import interior_point, line_search, sqp
+from jaxpto import active_set, interior_point, line_search, sqp
 from jaxpto.costs import OCPParams
 from jaxpto.line_search import MeritTerms
 from jaxpto.model import predict_svs
@@ -75,6 +75,28 @@ def test_batched_lanes_with_and_without_fallback_equal_their_own_steps(serial):
         np.testing.assert_allclose(batched.solution.u[lane], own.solution.u, atol=1e-9)
         np.testing.assert_allclose(batched.solution.x[lane], own.solution.x, atol=1e-9)
     assert [int(s) for s in batched.status] == [QP_SOLVED, QP_SOLVED_BY_FALLBACK]
+
+
+def test_the_fallback_can_hand_its_violated_sides_on_as_violated():
+    """An infeasible QP (x_1 cannot reach its soft bounds, nor the soft rows, from x_init):
+    its solution violates many sides, at the penalty's cost. The fallback solves it as IPOPT
+    does either way. Warm-started with the fallback's multipliers, the active-set method
+    stops after one iteration at that solution where they mark the violated sides violated
+    (`qp_fallback_marks_violated`); from the interior point's own multipliers, which only
+    approach the penalty, it imposes those sides and does not converge in 40 iterations."""
+    qp = random_qp(3, soft=True, rows=2, soft_rows=True)._replace(x_init=jnp.array([0.0, 4.0, 0.0, 0.0, 0.0]))
+    x_ref, u_ref = ipopt_qp(qp)
+    warm_active_set = jax.jit(lambda qp, y: active_set.solve(qp, y, 40, 1e-10))
+    for marks in (False, True):
+        fallback = step(qp, None, dataclasses.replace(CAPPED, qp_fallback_marks_violated=marks))
+        assert int(fallback.status) == QP_SOLVED_BY_FALLBACK and float(fallback.solution.violation) > 1.0
+        np.testing.assert_allclose(fallback.solution.u, u_ref, atol=1e-6)
+        warm = warm_active_set(qp, fallback.solution.multipliers)
+        assert bool(warm.converged) == marks, marks
+        if marks:
+            assert int(warm.iterations) == 1
+            np.testing.assert_allclose(warm.u, u_ref, atol=1e-6)
+            np.testing.assert_allclose(warm.x, x_ref, atol=1e-6)
 
 
 # --------------------------------------------------------------------------- line search
