@@ -84,8 +84,8 @@ def test_invalid_rows_are_not_there():
 
 
 def _three_rows(svs):
-    """svs (n <= 3, 4) padded to three rows with invalid ones: the program the comparison
-    above compiled (`valid=`), no new compile."""
+    """svs (n <= 3, 4) padded to three rows with invalid ones (`valid=`): the tests below,
+    which solve in the default (safe) formulation, share one compiled program."""
     svs = np.asarray(svs, float)
     return np.concatenate([svs, np.zeros((3 - len(svs), 4))]), np.arange(3) < len(svs)
 
