@@ -17,9 +17,8 @@ all with the paper's formulation (`PlannerConfig.reproduction()`), then the safe
 (`PlannerConfig()`) in the default and the serial mode (rows "safe" and "safe serial") and
 in both with `qp_fallback_marks_violated` and the interior point's cap at --marks-cap
 (rows "safe marks" and "safe serial marks"), with their ratios to the paper's default and
-serial modes, and the same problems are solved by
-CasADi + IPOPT (exact Hessian, MUMPS), one candidate after another, each warm-started from
-its own previous solution shifted by one step.
+serial modes, and the same problems are solved by CasADi + IPOPT (exact Hessian, MUMPS), one
+candidate after another, each warm-started from its own previous solution shifted by one step.
 Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6] [--no-ipopt]
 [--serial 2] [--marks-cap 25] (needs the `test` extra for casadi).
 """
