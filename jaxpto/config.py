@@ -217,6 +217,13 @@ class SolverOptions:
                    stays finite and meaningful when the EV starts outside its bounds).
     separation_penalty  L1 penalty on violations of the safe formulation's separation
                    constraints (exact above their multipliers).
+    separation_method  how the SQP imposes the separation constraints: "rows" (linearised into
+                   general rows of the QP, soft with `separation_penalty`) or
+                   "augmented_lagrangian" (a PHR augmented-Lagrangian term in the Gauss-Newton
+                   model, so that the QP is box-constrained; its multipliers, capped at
+                   `separation_penalty`, are updated after every SQP iteration and carried
+                   like the rows' multipliers). Both have the same KKT points.
+    separation_al_weight  the augmented Lagrangian's quadratic weight (per unit of g squared).
     """
 
     max_iter: int = 200
@@ -232,6 +239,8 @@ class SolverOptions:
     ls_steps: int = 12
     bound_penalty: float = 1e9
     separation_penalty: float = 1e8
+    separation_method: str = "rows"
+    separation_al_weight: float = 1e9
 
     @classmethod
     def real_time(cls, iterations: int = 1, **overrides) -> "SolverOptions":
@@ -243,6 +252,9 @@ class SolverOptions:
             raise ValueError(f"qp_solver must be 'active_set' or 'interior_point', got {self.qp_solver!r}")
         if self.qp_fallback not in ("interior_point", None):
             raise ValueError(f"qp_fallback must be 'interior_point' or None, got {self.qp_fallback!r}")
+        if self.separation_method not in ("rows", "augmented_lagrangian"):
+            raise ValueError("separation_method must be 'rows' or 'augmented_lagrangian', "
+                             f"got {self.separation_method!r}")
         if not isinstance(self.qp_fallback_marks_violated, bool):
             raise ValueError(f"qp_fallback_marks_violated must be a bool, got {self.qp_fallback_marks_violated!r}")
         for name, least in (("max_iter", 1), ("qp_active_set_iter", 1), ("qp_max_iter", 1), ("ls_steps", 1),
@@ -250,5 +262,6 @@ class SolverOptions:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ValueError(f"{name} must be an int >= {least}, got {value!r}")
-        for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty", "separation_penalty"):
+        for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty", "separation_penalty",
+                     "separation_al_weight"):
             check_positive(name, getattr(self, name))

@@ -1,7 +1,8 @@
 """The SQP's search: how far to go along a QP step, by backtracking on an exact-penalty merit.
 
     phi(X, U) = J + mu * sum |defects| + rho * sum (state-bound violations)
-                  [+ rho_sep * sum (separation violations), the safe formulation's rows]
+                  [+ rho_sep * sum (separation violations), the safe formulation's rows,
+                   or its augmented-Lagrangian term]
 
 `backtrack` tries the step sizes 1, 1/2, 1/4, ... (one merit evaluation per trial, usually
 one) and takes the first, the longest, that satisfies the Armijo condition
@@ -22,7 +23,9 @@ ARMIJO = 1e-4   # sufficient-decrease fraction of the directional derivative
 class MeritTerms(NamedTuple):
     """What the merit and the stopping test need to know of a point: J, the sums (for the
     merit) and maxima (for feasibility) of |defects|, of the state-bound violations and, for
-    a problem with separation constraints, of their violations (else None)."""
+    a problem with separation constraints, of their violations (else None); augmented: the
+    separation's augmented-Lagrangian term where the SQP imposes them so (the merit's
+    separation part then, and separation_sum None)."""
 
     cost: jax.Array
     defect_sum: jax.Array
@@ -31,6 +34,7 @@ class MeritTerms(NamedTuple):
     violation_max: jax.Array
     separation_sum: jax.Array | None = None
     separation_max: jax.Array | None = None
+    augmented: jax.Array | None = None
 
     @property
     def feasibility(self):
@@ -39,9 +43,12 @@ class MeritTerms(NamedTuple):
 
 
 def merit(terms: MeritTerms, mu, rho, rho_sep=None):
-    """phi = J + mu sum |defects| + rho sum violations (+ rho_sep sum separation violations)."""
+    """phi = J + mu sum |defects| + rho sum violations (+ rho_sep sum separation violations, or
+    the augmented-Lagrangian term)."""
     value = terms.cost + mu * terms.defect_sum + rho * terms.violation_sum
-    return value if terms.separation_sum is None else value + rho_sep * terms.separation_sum
+    if terms.separation_sum is not None:
+        value = value + rho_sep * terms.separation_sum
+    return value if terms.augmented is None else value + terms.augmented
 
 
 def backtrack(trial: Callable, merit0, slope, steps):

@@ -18,9 +18,16 @@ appeared: the last finite iterate is returned), INFEASIBLE (stationary, but the 
 cannot be met from x0).
 
 With `params.separation` given (the safe formulation), the OCP also has the separation constraints
-g(x_k, o_k) >= 0 of `jaxpto.separation` on x_1..x_N, linearised into the QP's general rows,
-soft with the exact penalty `SolverOptions.separation_penalty`; INFEASIBLE then also means
-that the separation cannot be kept from x0 (e.g. an SV cut in closer than braking allows).
+g(x_k, o_k) >= 0 of `jaxpto.separation` on x_1..x_N. `SolverOptions.separation_method` says how:
+- "rows": linearised into the QP's general rows, soft with the exact penalty
+  `SolverOptions.separation_penalty`;
+- "augmented_lagrangian": the PHR augmented-Lagrangian term (`augmented_term`, weight
+  `separation_al_weight`) joins J in the Gauss-Newton model and in the merit, so that the QP
+  stays box-constrained, and after each iteration the multipliers are updated to
+  clip(lam - weight g, 0, separation_penalty) (the cap makes it the exact penalty's method
+  where the constraints cannot be met). They are carried as the rows' multipliers (c = -lam).
+INFEASIBLE then also means that the separation cannot be kept from x0 (e.g. an SV cut in
+closer than braking allows).
 """
 
 from __future__ import annotations
@@ -118,22 +125,41 @@ def cold_multipliers(params: OCPParams, cfg: PlannerConfig) -> StageVectors:
     return zero_multipliers(cfg.horizon, NX, NU, nc)
 
 
-def separation_violation(xs, params: OCPParams, cfg: PlannerConfig):
-    """max(0, -g) of the separation constraints on x_1..x_N, (N, M)."""
-    sep = params.separation
-    return jnp.maximum(-horizon_separation(xs[1:], sep._replace(svs=sep.svs[1:]), cfg), 0.0)
+def uses_augmented_lagrangian(params: OCPParams, opts: SolverOptions) -> bool:
+    """Whether the SQP imposes separation constraints by the augmented Lagrangian (static)."""
+    return has_separation(params) and opts.separation_method == "augmented_lagrangian"
 
 
-def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: Bounds) -> MeritTerms:
+def augmented_term(g, lam, weight):
+    """The PHR augmented-Lagrangian term of constraints g >= 0 with multipliers lam >= 0 and
+    weight > 0: sum (max(0, lam - weight g)^2 - lam^2) / (2 weight), g and lam of one shape
+    (g = +inf where a constraint is absent). Where lam = 0 it is the quadratic penalty of the
+    violation; its gradient in g is -max(0, lam - weight g)."""
+    return jnp.sum(jnp.maximum(lam - weight * g, 0.0) ** 2 - lam ** 2) / (2.0 * weight)
+
+
+def separation_multipliers(y: StageVectors):
+    """lam >= 0 (N+1, M) of the separation constraints from the multipliers the SQP carries
+    (rows bound from below: c = -lam)."""
+    return -y.c
+
+
+def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: Bounds,
+                opts: SolverOptions | None = None, lam=None) -> MeritTerms:
     """J and the defect, state-bound-violation (and separation-violation) sums and maxima of
-    (xs, us)."""
+    (xs, us); with the separation multipliers lam (N+1, M) (the augmented Lagrangian's), its
+    term with `opts.separation_al_weight` in place of the violation's sum."""
     d = jnp.abs(defects(xs, us, cfg.dt))
     violation = bound_violation(xs, bd.x_lo, bd.x_hi)
     terms = MeritTerms(objective(xs, us, params, cfg), jnp.sum(d), jnp.sum(violation), jnp.max(d), jnp.max(violation))
     if not has_separation(params):
         return terms
-    sep = separation_violation(xs, params, cfg)
-    return terms._replace(separation_sum=jnp.sum(sep), separation_max=jnp.max(sep, initial=0.0))
+    sep = params.separation
+    g = horizon_separation(xs[1:], sep._replace(svs=sep.svs[1:]), cfg)       # x_1..x_N
+    terms = terms._replace(separation_max=jnp.max(jnp.maximum(-g, 0.0), initial=0.0))
+    if lam is None:
+        return terms._replace(separation_sum=jnp.sum(jnp.maximum(-g, 0.0)))
+    return terms._replace(augmented=augmented_term(g, lam[1:], opts.separation_al_weight))
 
 
 def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
@@ -159,6 +185,26 @@ def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions
     lower = jnp.where(params.separation.mask[None, :] & stages, -g, -jnp.inf)
     return model, sub._replace(C=C, c_lower=lower, c_upper=jnp.full(g.shape, jnp.inf),
                                c_penalty=jnp.full(g.shape, opts.separation_penalty))
+
+
+def augmented_qp(model: QuadraticModel, sub: StageQP, lam, weight) -> tuple[QuadraticModel, StageQP]:
+    """The separation rows of `linearise`'s QP moved into the Gauss-Newton model as
+    `augmented_term` at the multipliers lam (N+1, M): with t = max(0, lam - weight g), the
+    gradient -sum_m t C_m and the Hessian weight sum_{m: t > 0} C_m C_m'. Returns the model
+    and the box-constrained QP."""
+    t = jnp.where(jnp.isfinite(sub.c_lower), jnp.maximum(lam + weight * sub.c_lower, 0.0), 0.0)
+    gx = model.gx - jnp.einsum("km,kmi->ki", t, sub.C)
+    Hx = model.Hx + weight * jnp.einsum("km,kmi,kmj->kij", (t > 0.0).astype(t.dtype), sub.C, sub.C)
+    return (model._replace(gx=gx, Hx=Hx),
+            sub._replace(Q=Hx, q=gx, C=None, c_lower=None, c_upper=None, c_penalty=None))
+
+
+def updated_separation_multipliers(xs, lam, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions):
+    """The augmented Lagrangian's multiplier update at xs (N+1, 5): clip(lam - weight g, 0,
+    separation_penalty) on x_1..x_N, 0 at x_0 and for absent SVs; (N+1, M)."""
+    g = horizon_separation(xs, params.separation, cfg)
+    lam = jnp.clip(lam - opts.separation_al_weight * g, 0.0, opts.separation_penalty)
+    return lam.at[0].set(0.0)
 
 
 def initial_point(params: OCPParams, x_init, u_init, bd: Bounds):
@@ -206,6 +252,10 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     """One SQP iteration: QP step, merit line search, termination test."""
     xs, us, rho = it.x, it.u, opts.bound_penalty
     model, sub = linearise(xs, us, params, cfg, opts, bd)
+    augmented = uses_augmented_lagrangian(params, opts)
+    lam = separation_multipliers(it.y) if augmented else None
+    if augmented:
+        model, sub = augmented_qp(model, sub, lam, opts.separation_al_weight)
     step = qp_step(sub, it.y, opts)
     qp = step.solution
     dx, du = qp.x, qp.u
@@ -217,7 +267,7 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     point_at = lambda alpha: (xs + alpha * dx, jnp.clip(us + alpha * du, bd.u_lo, bd.u_hi))
 
     def trial(alpha):
-        terms = merit_terms(*point_at(alpha), params, cfg, bd)
+        terms = merit_terms(*point_at(alpha), params, cfg, bd, opts, lam)
         return merit(terms, mu, rho, rho_sep), terms
 
     steps = jnp.asarray(0.5 ** np.arange(opts.ls_steps))
@@ -227,8 +277,16 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     finite = (jnp.all(jnp.isfinite(x_new)) & jnp.all(jnp.isfinite(u_new))
               & jnp.isfinite(stat) & jnp.isfinite(full_merit))
     iteration = it.iteration + 1
-    status = termination_status(finite, step.solved & (stat <= opts.tol_stat), terms, iteration, opts)
-    new = _Iterate(x_new, u_new, terms, qp.multipliers, qp.costate, mu, iteration, it.qp_iterations + qp.iterations,
+    stationary, y = step.solved & (stat <= opts.tol_stat), qp.multipliers
+    if augmented:
+        # stationary for the augmented Lagrangian is stationary for the OCP's Lagrangian once
+        # the multipliers are at their update's fixed point (complementarity, in g's units)
+        lam_new = updated_separation_multipliers(x_new, lam, params, cfg, opts)
+        stationary &= jnp.max(jnp.abs(lam_new - lam)) <= opts.tol_feas * opts.separation_al_weight
+        y = y._replace(c=-lam_new)
+        terms = terms._replace(augmented=merit_terms(x_new, u_new, params, cfg, bd, opts, lam_new).augmented)
+    status = termination_status(finite, stationary, terms, iteration, opts)
+    new = _Iterate(x_new, u_new, terms, y, qp.costate, mu, iteration, it.qp_iterations + qp.iterations,
                    status, stat, (status != MAX_ITER) | (iteration >= opts.max_iter))
     # a non-finite step is not taken: keep the last finite iterate
     return jax.tree.map(lambda a, b: jnp.where(finite, a, b), new,
@@ -245,7 +303,8 @@ def solve(params: OCPParams, x_init, u_init, cfg: PlannerConfig, opts: SolverOpt
     bd = Bounds.of(cfg)
     x0, u0 = initial_point(params, x_init, u_init, bd)
     y0 = cold_multipliers(params, cfg) if multipliers is None else multipliers
-    start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd), y0, jnp.zeros((cfg.horizon, NX)),
+    lam0 = separation_multipliers(y0) if uses_augmented_lagrangian(params, opts) else None
+    start = _Iterate(x0, u0, merit_terms(x0, u0, params, cfg, bd, opts, lam0), y0, jnp.zeros((cfg.horizon, NX)),
                      jnp.zeros(()), jnp.array(0),
                      jnp.array(0), jnp.array(MAX_ITER), jnp.array(jnp.inf), jnp.array(False))
     final = jax.lax.while_loop(lambda it: ~it.done, lambda it: _iterate(it, params, cfg, opts, bd), start)

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 import jaxpto
 import sim
+from jaxpto import sqp
 from jaxpto.guesses import initial_guesses
 from jaxpto.perception import perceive_lanes
 from jaxpto.separation import separation
@@ -19,6 +20,7 @@ from ocp_problems import overlap
 from reference_ipopt import IpoptOCP, default_params, separation_g, separation_violation
 
 CFG = jaxpto.PlannerConfig()
+AUGMENTED = jaxpto.SolverOptions(separation_method="augmented_lagrangian")
 LANES = CFG.lanes
 REF = default_params()
 
@@ -105,13 +107,15 @@ def comparison():
                                        extra_options={"bound_push": 1e-12, "bound_frac": 1e-12}))
         ipopt, polish = solvers[sides]
         ours = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0, valid=np.ones(3, bool))
+        augmented = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0, valid=np.ones(3, bool), options=AUGMENTED)
         polished = polish.solve(x0, svs, np.ones(3, bool), y_goal, 15.0, init=(ours.x, ours.u), separation_svs=kept)
         guesses = initial_guesses(jnp.asarray(x0), y_goal, 15.0, CFG)
         best, _ = ipopt.solve_multistart(x0, svs, np.ones(3, bool), y_goal, 15.0,
                                          [(np.asarray(a), np.asarray(b)) for a, b in zip(*guesses)][:3],
                                          separation_svs=kept)
-        rows.append(dict(name=name, ours=ours, polished=polished, best=best,
-                         violation=separation_violation(REF, ours.x, (kept, sides))))
+        rows.append(dict(name=name, ours=ours, polished=polished, best=best, augmented=augmented,
+                         violation=separation_violation(REF, ours.x, (kept, sides)),
+                         augmented_violation=separation_violation(REF, augmented.x, (kept, sides))))
     return rows
 
 
@@ -125,6 +129,34 @@ def test_safe_ocp_is_a_local_optimum_of_the_same_nlp(comparison):
         assert polished["success"] and polished["violation"] <= 1e-6, row["name"]
         assert polished["cost"] == pytest.approx(ours.cost, rel=1e-6), row["name"]
         np.testing.assert_allclose(polished["x"], ours.x, atol=1e-5, err_msg=row["name"])
+
+
+def test_the_augmented_lagrangian_finds_ipopts_solution(comparison):
+    """The same constraints imposed by the augmented Lagrangian around a box-constrained QP
+    (`SolverOptions(separation_method="augmented_lagrangian")`) converge to IPOPT's solution
+    of the same NLP, feasible by the reference's own evaluation."""
+    for row in comparison:
+        augmented, polished = row["augmented"], row["polished"]
+        assert augmented.status == "converged", row["name"]
+        assert row["augmented_violation"] <= 1e-6 and augmented.separation <= 1e-6, row["name"]
+        assert augmented.cost == pytest.approx(polished["cost"], rel=1e-6), row["name"]
+        np.testing.assert_allclose(augmented.x, polished["x"], atol=1e-5, err_msg=row["name"])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.tuples(st.floats(-2, 2), st.floats(0, 1)), min_size=1, max_size=6), st.sampled_from([1e6, 1e8, 1e9]))
+def test_augmented_term_is_the_minimum_over_a_slack(pairs, weight):
+    """The PHR term is, per constraint g >= 0 with multiplier lam, the minimum over a slack
+    s >= 0 of -lam (g - s) + weight / 2 (g - s)^2 (Rockafellar's form): here by a dense
+    search over r = g - s <= g, lam = fraction * weight so that the minimiser lies in it."""
+    g, fraction = np.array(pairs).T
+    lam = fraction * weight
+    r = np.linspace(-2.5, g, 400001, axis=1)        # (M, 400001), the last point is s = 0
+    brute = np.min(-lam[:, None] * r + 0.5 * weight * r ** 2, axis=1).sum()
+    # the grid's spacing (below 1.2e-5) bounds the search's error by weight / 2 spacing^2 each
+    ours = float(sqp.augmented_term(jnp.asarray(g), jnp.asarray(lam), weight))
+    assert ours == pytest.approx(brute, rel=1e-12, abs=0.5 * weight * 1.2e-5 ** 2 * len(g))
+    assert ours <= brute + 1e-9 * (1.0 + abs(brute))    # the closed form is the exact minimum
 
 
 def test_safe_ocp_is_as_good_as_ipopts_best_start(comparison):
