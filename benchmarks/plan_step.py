@@ -14,16 +14,16 @@ car would call it at 10 Hz) in several modes:
                 the few candidates that need it one after another, not the whole batch
 
 all with the paper's formulation (`PlannerConfig.reproduction()`), then the safe formulation
-(`PlannerConfig()`) in the default and the serial mode (rows "safe" and "safe serial") and
-in both with `qp_fallback_marks_violated` and the interior point's cap at --marks-cap
-(rows "safe marks" and "safe serial marks") and with the separation constraints imposed by the
-augmented Lagrangian around the box QP (`separation_method="augmented_lagrangian"`, weight
---al-weight, active-set cap --al-active-set-iter; rows "safe AL" and "safe serial AL"), with
-their ratios to the paper's default and serial modes, and the same problems are solved by
+(`PlannerConfig()`) in the default and the serial mode (rows "safe" and "safe serial") and in
+both with `qp_fallback_marks_violated` and the interior point's cap at --marks-cap (rows "safe
+marks" and "safe serial marks") and with the separation constraints imposed by the augmented
+Lagrangian around the box QP (`separation_method="augmented_lagrangian"`, weight --al-weight,
+margin --al-margin, active-set cap --al-active-set-iter; rows "safe AL" and "safe serial AL"),
+with their ratios to the paper's default and serial modes, and the same problems are solved by
 CasADi + IPOPT (exact Hessian, MUMPS), one candidate after another, each warm-started from its
 own previous solution shifted by one step.
 Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6] [--no-ipopt]
-[--serial 2] [--marks-cap 25] [--al-weight 1e9] [--al-active-set-iter 24]
+[--serial 2] [--marks-cap 25] [--al-weight 1e9] [--al-margin 0.01] [--al-active-set-iter 24]
 [--safe-modes "safe,safe AL"] (needs the `test` extra for casadi).
 """
 
@@ -116,6 +116,7 @@ def main(argv=None):
     parser.add_argument("--serial", type=int, default=2, help="qp_fallback_serial of the serial rows")
     parser.add_argument("--marks-cap", type=int, default=25, help="qp_max_iter of the marks rows")
     parser.add_argument("--al-weight", type=float, default=1e9, help="separation_al_weight of the AL rows")
+    parser.add_argument("--al-margin", type=float, default=0.01, help="separation_al_margin of the AL rows")
     parser.add_argument("--al-active-set-iter", type=int, default=24, help="qp_active_set_iter of the AL rows")
     parser.add_argument("--safe-modes", default=None, help="which safe rows, comma-separated (default: all)")
     args = parser.parse_args(argv)
@@ -124,7 +125,8 @@ def main(argv=None):
     safe_modes = {"safe": None, "safe serial": serial, "safe marks": marks,
                   "safe serial marks": dataclasses.replace(marks, qp_fallback_serial=args.serial)}
     augmented = dataclasses.replace(PLANNER_OPTIONS, separation_method="augmented_lagrangian",
-                                    separation_al_weight=args.al_weight, qp_active_set_iter=args.al_active_set_iter)
+                                    separation_al_weight=args.al_weight, separation_al_margin=args.al_margin,
+                                    qp_active_set_iter=args.al_active_set_iter)
     safe_modes.update({"safe AL": augmented,
                        "safe serial AL": dataclasses.replace(augmented, qp_fallback_serial=args.serial)})
     if args.safe_modes is not None:

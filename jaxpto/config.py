@@ -224,6 +224,10 @@ class SolverOptions:
                    `separation_penalty`, are updated after every SQP iteration and carried
                    like the rows' multipliers). Both have the same KKT points.
     separation_al_weight  the augmented Lagrangian's quadratic weight (per unit of g squared).
+    separation_al_margin  the augmented Lagrangian imposes g >= this margin (>= 0, in g's
+                   units). It approaches the constraint from the violated side, so a plan
+                   stopped after a few SQP iterations violates g >= margin a little; a margin
+                   near the planner's admissibility tolerance (0.01) keeps it within g >= -0.01.
     """
 
     max_iter: int = 200
@@ -241,6 +245,7 @@ class SolverOptions:
     separation_penalty: float = 1e8
     separation_method: str = "rows"
     separation_al_weight: float = 1e9
+    separation_al_margin: float = 0.0
 
     @classmethod
     def real_time(cls, iterations: int = 1, **overrides) -> "SolverOptions":
@@ -265,3 +270,4 @@ class SolverOptions:
         for name in ("tol_stat", "tol_feas", "qp_tol", "bound_penalty", "separation_penalty",
                      "separation_al_weight"):
             check_positive(name, getattr(self, name))
+        check_nonnegative("separation_al_margin", self.separation_al_margin)

@@ -22,10 +22,11 @@ g(x_k, o_k) >= 0 of `jaxpto.separation` on x_1..x_N. `SolverOptions.separation_m
 - "rows": linearised into the QP's general rows, soft with the exact penalty
   `SolverOptions.separation_penalty`;
 - "augmented_lagrangian": the PHR augmented-Lagrangian term (`augmented_term`, weight
-  `separation_al_weight`) joins J in the Gauss-Newton model and in the merit, so that the QP
-  stays box-constrained, and after each iteration the multipliers are updated to
-  clip(lam - weight g, 0, separation_penalty) (the cap makes it the exact penalty's method
-  where the constraints cannot be met). They are carried as the rows' multipliers (c = -lam).
+  `separation_al_weight`) of g - `separation_al_margin` joins J in the Gauss-Newton model and
+  in the merit, so that the QP stays box-constrained, and after each iteration the
+  multipliers are updated to clip(lam - weight (g - margin), 0, separation_penalty) (the cap
+  makes it the exact penalty's method where the constraints cannot be met). They are carried
+  as the rows' multipliers (c = -lam).
 INFEASIBLE then also means that the separation cannot be kept from x0 (e.g. an SV cut in
 closer than braking allows).
 """
@@ -148,7 +149,7 @@ def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: Bounds,
                 opts: SolverOptions | None = None, lam=None) -> MeritTerms:
     """J and the defect, state-bound-violation (and separation-violation) sums and maxima of
     (xs, us); with the separation multipliers lam (N+1, M) (the augmented Lagrangian's), its
-    term with `opts.separation_al_weight` in place of the violation's sum."""
+    term of g - `opts.separation_al_margin` in place of the violation's sum."""
     d = jnp.abs(defects(xs, us, cfg.dt))
     violation = bound_violation(xs, bd.x_lo, bd.x_hi)
     terms = MeritTerms(objective(xs, us, params, cfg), jnp.sum(d), jnp.sum(violation), jnp.max(d), jnp.max(violation))
@@ -159,7 +160,7 @@ def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: Bounds,
     terms = terms._replace(separation_max=jnp.max(jnp.maximum(-g, 0.0), initial=0.0))
     if lam is None:
         return terms._replace(separation_sum=jnp.sum(jnp.maximum(-g, 0.0)))
-    return terms._replace(augmented=augmented_term(g, lam[1:], opts.separation_al_weight))
+    return terms._replace(augmented=augmented_term(g - opts.separation_al_margin, lam[1:], opts.separation_al_weight))
 
 
 def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions,
@@ -187,12 +188,15 @@ def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions
                                c_penalty=jnp.full(g.shape, opts.separation_penalty))
 
 
-def augmented_qp(model: QuadraticModel, sub: StageQP, lam, weight) -> tuple[QuadraticModel, StageQP]:
+def augmented_qp(model: QuadraticModel, sub: StageQP, lam, opts: SolverOptions) -> tuple[QuadraticModel, StageQP]:
     """The separation rows of `linearise`'s QP moved into the Gauss-Newton model as
-    `augmented_term` at the multipliers lam (N+1, M): with t = max(0, lam - weight g), the
-    gradient -sum_m t C_m and the Hessian weight sum_{m: t > 0} C_m C_m'. Returns the model
-    and the box-constrained QP."""
-    t = jnp.where(jnp.isfinite(sub.c_lower), jnp.maximum(lam + weight * sub.c_lower, 0.0), 0.0)
+    `augmented_term` of g - margin at the multipliers lam (N+1, M): with t = max(0, lam -
+    weight (g - margin)), the gradient -sum_m t C_m and the Hessian weight sum_{m: t > 0}
+    C_m C_m' (weight, margin: `opts.separation_al_weight`, `opts.separation_al_margin`).
+    Returns the model and the box-constrained QP."""
+    weight = opts.separation_al_weight
+    t = jnp.where(jnp.isfinite(sub.c_lower),
+                  jnp.maximum(lam + weight * (sub.c_lower + opts.separation_al_margin), 0.0), 0.0)
     gx = model.gx - jnp.einsum("km,kmi->ki", t, sub.C)
     Hx = model.Hx + weight * jnp.einsum("km,kmi,kmj->kij", (t > 0.0).astype(t.dtype), sub.C, sub.C)
     return (model._replace(gx=gx, Hx=Hx),
@@ -200,9 +204,9 @@ def augmented_qp(model: QuadraticModel, sub: StageQP, lam, weight) -> tuple[Quad
 
 
 def updated_separation_multipliers(xs, lam, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions):
-    """The augmented Lagrangian's multiplier update at xs (N+1, 5): clip(lam - weight g, 0,
-    separation_penalty) on x_1..x_N, 0 at x_0 and for absent SVs; (N+1, M)."""
-    g = horizon_separation(xs, params.separation, cfg)
+    """The augmented Lagrangian's multiplier update at xs (N+1, 5): clip(lam - weight (g -
+    margin), 0, separation_penalty) on x_1..x_N, 0 at x_0 and for absent SVs; (N+1, M)."""
+    g = horizon_separation(xs, params.separation, cfg) - opts.separation_al_margin
     lam = jnp.clip(lam - opts.separation_al_weight * g, 0.0, opts.separation_penalty)
     return lam.at[0].set(0.0)
 
@@ -255,7 +259,7 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     augmented = uses_augmented_lagrangian(params, opts)
     lam = separation_multipliers(it.y) if augmented else None
     if augmented:
-        model, sub = augmented_qp(model, sub, lam, opts.separation_al_weight)
+        model, sub = augmented_qp(model, sub, lam, opts)
     step = qp_step(sub, it.y, opts)
     qp = step.solution
     dx, du = qp.x, qp.u

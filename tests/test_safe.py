@@ -3,6 +3,8 @@ separation constraints against an independent CasADi + IPOPT solution of the sam
 constraint's geometry against an independent footprint test, the fail-safe, and the closed
 loop in the paper's scenario (no contact; every chosen plan clear of every prediction)."""
 
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -21,6 +23,7 @@ from reference_ipopt import IpoptOCP, default_params, separation_g, separation_v
 
 CFG = jaxpto.PlannerConfig()
 AUGMENTED = jaxpto.SolverOptions(separation_method="augmented_lagrangian")
+MARGIN = 0.01
 LANES = CFG.lanes
 REF = default_params()
 
@@ -108,12 +111,15 @@ def comparison():
         ipopt, polish = solvers[sides]
         ours = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0, valid=np.ones(3, bool))
         augmented = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0, valid=np.ones(3, bool), options=AUGMENTED)
+        margined = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0, valid=np.ones(3, bool),
+                                    options=dataclasses.replace(AUGMENTED, separation_al_margin=MARGIN))
         polished = polish.solve(x0, svs, np.ones(3, bool), y_goal, 15.0, init=(ours.x, ours.u), separation_svs=kept)
         guesses = initial_guesses(jnp.asarray(x0), y_goal, 15.0, CFG)
         best, _ = ipopt.solve_multistart(x0, svs, np.ones(3, bool), y_goal, 15.0,
                                          [(np.asarray(a), np.asarray(b)) for a, b in zip(*guesses)][:3],
                                          separation_svs=kept)
         rows.append(dict(name=name, ours=ours, polished=polished, best=best, augmented=augmented,
+                         margined=margined, margined_g=smallest_separation(margined.x, kept, sides),
                          violation=separation_violation(REF, ours.x, (kept, sides)),
                          augmented_violation=separation_violation(REF, augmented.x, (kept, sides))))
     return rows
@@ -141,6 +147,23 @@ def test_the_augmented_lagrangian_finds_ipopts_solution(comparison):
         assert row["augmented_violation"] <= 1e-6 and augmented.separation <= 1e-6, row["name"]
         assert augmented.cost == pytest.approx(polished["cost"], rel=1e-6), row["name"]
         np.testing.assert_allclose(augmented.x, polished["x"], atol=1e-5, err_msg=row["name"])
+
+
+def smallest_separation(x, svs, sides):
+    """min g over x_1..x_N and the kept SVs (each at constant velocity), by the reference."""
+    return min(separation_g(REF, x[k], np.r_[sv[:2] + k * REF.dt * sv[2:], sv[2:]], side, np)
+               for sv, side in zip(svs, sides) for k in range(1, len(x)))
+
+
+def test_the_augmented_lagrangians_margin_tightens_the_constraints(comparison):
+    """With `separation_al_margin` the solution keeps g >= margin by the reference's own
+    evaluation, with the margin binding (the separation was binding without it), at a cost no
+    lower than without it."""
+    for row in comparison:
+        margined = row["margined"]
+        assert margined.status == "converged", row["name"]
+        assert row["margined_g"] == pytest.approx(MARGIN, abs=1e-5), row["name"]
+        assert margined.cost >= row["augmented"].cost * (1 - 1e-9), row["name"]
 
 
 @settings(max_examples=40, deadline=None)
