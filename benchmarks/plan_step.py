@@ -130,10 +130,11 @@ def main(argv=None):
     safe_modes.update({"safe AL": augmented,
                        "safe serial AL": dataclasses.replace(augmented, qp_fallback_serial=args.serial)})
     if args.safe_modes is not None:
-        unknown = set(args.safe_modes.split(",")) - set(safe_modes)
+        chosen = args.safe_modes.split(",")
+        unknown = set(chosen) - set(safe_modes)
         if unknown:
             parser.error(f"unknown --safe-modes {sorted(unknown)}; choose from {list(safe_modes)}")
-        safe_modes = {mode: safe_modes[mode] for mode in args.safe_modes.split(",")}
+        safe_modes = {mode: safe_modes[mode] for mode in chosen}
     cfg = jaxpto.PlannerConfig.reproduction()
     ego, svs = record_problems(args.steps)
     print(f"{len(ego)} planning problems from the paper's scenario; JAX {jax.__version__} on "

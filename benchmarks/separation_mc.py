@@ -20,6 +20,7 @@ import json
 import os
 
 import jax
+import numpy as np
 
 METRICS = ("collisions", "ev_at_fault", "no_safe", "e_mean", "L_long", "A_mean", "P_LC", "P_safe")
 
@@ -45,8 +46,6 @@ def main(argv=None):
 
     jax.config.update("jax_num_cpu_devices", len(os.sched_getaffinity(0)))
     jax.config.update("jax_enable_x64", True)
-    import numpy as np
-
     import jaxpto
     from jaxpto.planner import PLANNER_OPTIONS
     from sim.batch import run_batch

@@ -145,6 +145,12 @@ def separation_multipliers(y: StageVectors):
     return -y.c
 
 
+def planned_separation(xs, params: OCPParams, cfg: PlannerConfig):
+    """g of the separation constraints on x_1..x_N of xs (N+1, 5), (N, M) (+inf where absent)."""
+    sep = params.separation
+    return horizon_separation(xs[1:], sep._replace(svs=sep.svs[1:]), cfg)
+
+
 def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: Bounds,
                 opts: SolverOptions | None = None, lam=None) -> MeritTerms:
     """J and the defect, state-bound-violation (and separation-violation) sums and maxima of
@@ -155,8 +161,7 @@ def merit_terms(xs, us, params: OCPParams, cfg: PlannerConfig, bd: Bounds,
     terms = MeritTerms(objective(xs, us, params, cfg), jnp.sum(d), jnp.sum(violation), jnp.max(d), jnp.max(violation))
     if not has_separation(params):
         return terms
-    sep = params.separation
-    g = horizon_separation(xs[1:], sep._replace(svs=sep.svs[1:]), cfg)       # x_1..x_N
+    g = planned_separation(xs, params, cfg)
     terms = terms._replace(separation_max=jnp.max(jnp.maximum(-g, 0.0), initial=0.0))
     if lam is None:
         return terms._replace(separation_sum=jnp.sum(jnp.maximum(-g, 0.0)))
@@ -203,12 +208,13 @@ def augmented_qp(model: QuadraticModel, sub: StageQP, lam, opts: SolverOptions) 
             sub._replace(Q=Hx, q=gx, C=None, c_lower=None, c_upper=None, c_penalty=None))
 
 
-def updated_separation_multipliers(xs, lam, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions):
-    """The augmented Lagrangian's multiplier update at xs (N+1, 5): clip(lam - weight (g -
-    margin), 0, separation_penalty) on x_1..x_N, 0 at x_0 and for absent SVs; (N+1, M)."""
-    g = horizon_separation(xs, params.separation, cfg) - opts.separation_al_margin
-    lam = jnp.clip(lam - opts.separation_al_weight * g, 0.0, opts.separation_penalty)
-    return lam.at[0].set(0.0)
+def updated_separation_multipliers(g, lam, opts: SolverOptions):
+    """The augmented Lagrangian's multiplier update from g (N, M) on x_1..x_N
+    (`planned_separation`) and lam (N+1, M): clip(lam - weight (g - margin), 0,
+    separation_penalty) on x_1..x_N, 0 at x_0 and for absent SVs; (N+1, M)."""
+    step = jnp.clip(lam[1:] - opts.separation_al_weight * (g - opts.separation_al_margin), 0.0,
+                    opts.separation_penalty)
+    return jnp.zeros_like(lam).at[1:].set(step)
 
 
 def initial_point(params: OCPParams, x_init, u_init, bd: Bounds):
@@ -256,9 +262,9 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     """One SQP iteration: QP step, merit line search, termination test."""
     xs, us, rho = it.x, it.u, opts.bound_penalty
     model, sub = linearise(xs, us, params, cfg, opts, bd)
-    augmented = uses_augmented_lagrangian(params, opts)
-    lam = separation_multipliers(it.y) if augmented else None
+    augmented, lam = uses_augmented_lagrangian(params, opts), None
     if augmented:
+        lam = separation_multipliers(it.y)
         model, sub = augmented_qp(model, sub, lam, opts)
     step = qp_step(sub, it.y, opts)
     qp = step.solution
@@ -285,10 +291,12 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     if augmented:
         # stationary for the augmented Lagrangian is stationary for the OCP's Lagrangian once
         # the multipliers are at their update's fixed point (complementarity, in g's units)
-        lam_new = updated_separation_multipliers(x_new, lam, params, cfg, opts)
+        g = planned_separation(x_new, params, cfg)
+        lam_new = updated_separation_multipliers(g, lam, opts)
         stationary &= jnp.max(jnp.abs(lam_new - lam)) <= opts.tol_feas * opts.separation_al_weight
         y = y._replace(c=-lam_new)
-        terms = terms._replace(augmented=merit_terms(x_new, u_new, params, cfg, bd, opts, lam_new).augmented)
+        terms = terms._replace(augmented=augmented_term(g - opts.separation_al_margin, lam_new[1:],
+                                                        opts.separation_al_weight))
     status = termination_status(finite, stationary, terms, iteration, opts)
     new = _Iterate(x_new, u_new, terms, y, qp.costate, mu, iteration, it.qp_iterations + qp.iterations,
                    status, stat, (status != MAX_ITER) | (iteration >= opts.max_iter))

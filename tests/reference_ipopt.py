@@ -169,16 +169,18 @@ def separation_g(cfg, x, sv, side, ops):
     return (u ** _P + w ** _P + _EPS) ** (1.0 / _P) - 1.0
 
 
-def separation_violation(cfg, x, separation) -> float:
-    """max(0, -g) over x_1..x_N against separation = (svs (S, 4) at t = 0, side (S,)), each SV
-    predicted at constant velocity."""
+def smallest_separation(cfg, x, separation) -> float:
+    """min g over x_1..x_N against separation = (svs (S, 4) at t = 0, side (S,)), each SV
+    predicted at constant velocity (+inf without SVs)."""
     x = np.asarray(x, np.float64)
-    worst = 0.0
-    for sv, side in zip(*separation):
-        for k in range(1, x.shape[0]):
-            at = np.array([sv[0] + k * cfg.dt * sv[2], sv[1] + k * cfg.dt * sv[3], sv[2], sv[3]])
-            worst = max(worst, -separation_g(cfg, x[k], at, side, np))
-    return float(worst)
+    return float(min((separation_g(cfg, x[k], np.array([sv[0] + k * cfg.dt * sv[2], sv[1] + k * cfg.dt * sv[3],
+                                                         sv[2], sv[3]]), side, np)
+                      for sv, side in zip(*separation) for k in range(1, x.shape[0])), default=np.inf))
+
+
+def separation_violation(cfg, x, separation) -> float:
+    """max(0, -g) over x_1..x_N against separation (`smallest_separation`)."""
+    return max(0.0, -smallest_separation(cfg, x, separation))
 
 
 # ----------------------------------------------------------------------------- NLP

@@ -19,7 +19,7 @@ from jaxpto.guesses import initial_guesses
 from jaxpto.perception import perceive_lanes
 from jaxpto.separation import separation
 from ocp_problems import overlap
-from reference_ipopt import IpoptOCP, default_params, separation_g, separation_violation
+from reference_ipopt import IpoptOCP, default_params, separation_g, separation_violation, smallest_separation
 
 CFG = jaxpto.PlannerConfig()
 AUGMENTED = jaxpto.SolverOptions(separation_method="augmented_lagrangian")
@@ -119,7 +119,7 @@ def comparison():
                                          [(np.asarray(a), np.asarray(b)) for a, b in zip(*guesses)][:3],
                                          separation_svs=kept)
         rows.append(dict(name=name, ours=ours, polished=polished, best=best, augmented=augmented,
-                         margined=margined, margined_g=smallest_separation(margined.x, kept, sides),
+                         margined=margined, margined_g=smallest_separation(REF, margined.x, (kept, sides)),
                          violation=separation_violation(REF, ours.x, (kept, sides)),
                          augmented_violation=separation_violation(REF, augmented.x, (kept, sides))))
     return rows
@@ -147,12 +147,6 @@ def test_the_augmented_lagrangian_finds_ipopts_solution(comparison):
         assert row["augmented_violation"] <= 1e-6 and augmented.separation <= 1e-6, row["name"]
         assert augmented.cost == pytest.approx(polished["cost"], rel=1e-6), row["name"]
         np.testing.assert_allclose(augmented.x, polished["x"], atol=1e-5, err_msg=row["name"])
-
-
-def smallest_separation(x, svs, sides):
-    """min g over x_1..x_N and the kept SVs (each at constant velocity), by the reference."""
-    return min(separation_g(REF, x[k], np.r_[sv[:2] + k * REF.dt * sv[2:], sv[2:]], side, np)
-               for sv, side in zip(svs, sides) for k in range(1, len(x)))
 
 
 def test_the_augmented_lagrangians_margin_tightens_the_constraints(comparison):
