@@ -18,12 +18,13 @@ all with the paper's formulation (`PlannerConfig.reproduction()`), then the safe
 both with `qp_fallback_marks_violated` and the interior point's cap at --marks-cap (rows "safe
 marks" and "safe serial marks") and with the separation constraints imposed by the augmented
 Lagrangian around the box QP (`separation_method="augmented_lagrangian"`, weight --al-weight,
-margin --al-margin, active-set cap --al-active-set-iter; rows "safe AL" and "safe serial AL"),
+margin --al-margin, active-set cap --al-active-set-iter, re-chosen pieces --al-pieces; rows
+"safe AL" and "safe serial AL"),
 with their ratios to the paper's default and serial modes, and the same problems are solved by
 CasADi + IPOPT (exact Hessian, MUMPS), one candidate after another, each warm-started from its
 own previous solution shifted by one step.
 Run:  python benchmarks/plan_step.py [--steps 200] [--planners pto1,pto3,pto6] [--no-ipopt]
-[--serial 2] [--marks-cap 25] [--al-weight 1e9] [--al-margin 0.01] [--al-active-set-iter 24]
+[--serial 2] [--marks-cap 25] [--al-weight 1e9] [--al-margin 0.01] [--al-active-set-iter 24] [--al-pieces 2]
 [--safe-modes "safe,safe AL"] (needs the `test` extra for casadi).
 """
 
@@ -118,6 +119,8 @@ def main(argv=None):
     parser.add_argument("--al-weight", type=float, default=1e9, help="separation_al_weight of the AL rows")
     parser.add_argument("--al-margin", type=float, default=0.01, help="separation_al_margin of the AL rows")
     parser.add_argument("--al-active-set-iter", type=int, default=24, help="qp_active_set_iter of the AL rows")
+    parser.add_argument("--al-pieces", type=int, default=jaxpto.SolverOptions.separation_al_pieces,
+                        help="separation_al_pieces of the AL rows")
     parser.add_argument("--safe-modes", default=None, help="which safe rows, comma-separated (default: all)")
     args = parser.parse_args(argv)
     serial = dataclasses.replace(PLANNER_OPTIONS, qp_fallback_serial=args.serial)
@@ -126,7 +129,7 @@ def main(argv=None):
                   "safe serial marks": dataclasses.replace(marks, qp_fallback_serial=args.serial)}
     augmented = dataclasses.replace(PLANNER_OPTIONS, separation_method="augmented_lagrangian",
                                     separation_al_weight=args.al_weight, separation_al_margin=args.al_margin,
-                                    qp_active_set_iter=args.al_active_set_iter)
+                                    qp_active_set_iter=args.al_active_set_iter, separation_al_pieces=args.al_pieces)
     safe_modes.update({"safe AL": augmented,
                        "safe serial AL": dataclasses.replace(augmented, qp_fallback_serial=args.serial)})
     if args.safe_modes is not None:

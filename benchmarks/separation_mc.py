@@ -33,6 +33,8 @@ def main(argv=None):
     parser.add_argument("--al-weight", type=float, default=1e9)
     parser.add_argument("--al-active-set-iter", type=int, default=24)
     parser.add_argument("--al-margin", type=float, default=0.0)
+    parser.add_argument("--al-pieces", type=int, default=None,
+                        help="separation_al_pieces (default: the option's default)")
     parser.add_argument("--max-iter", type=int, default=None, help="SQP iterations per step (default: the planner's)")
     args = parser.parse_args(argv)
     with open(args.reference) as f:
@@ -55,6 +57,8 @@ def main(argv=None):
     options = dataclasses.replace(PLANNER_OPTIONS, separation_method="augmented_lagrangian",
                                   separation_al_weight=args.al_weight, qp_active_set_iter=args.al_active_set_iter,
                                   separation_al_margin=args.al_margin, max_iter=args.max_iter or PLANNER_OPTIONS.max_iter)
+    if args.al_pieces is not None:
+        options = dataclasses.replace(options, separation_al_pieces=args.al_pieces)
     scenarios = random_scenarios(jax.random.key(seed), reference["args"]["n"], SETTINGS[setting])
     scenarios = jax.tree.map(lambda a: np.asarray(a)[:args.n], scenarios)
     result = run_batch(scenarios, jaxpto.Planner(jaxpto.PlannerConfig(), args.planner, options=options).policy(),

@@ -228,6 +228,12 @@ class SolverOptions:
                    units). It approaches the constraint from the violated side, so a plan
                    stopped after a few SQP iterations violates g >= margin a little; a margin
                    near the planner's admissibility tolerance (0.01) keeps it within g >= -0.01.
+    separation_al_pieces  how many times an SQP iteration of the augmented Lagrangian may
+                   re-choose the term's active pieces at the QP's step and solve the QP again
+                   (`sqp.augmented_step`: a semismooth Newton step on the linearised term);
+                   0: the Gauss-Newton model of the linearisation point only, whose step runs
+                   through the constraints it does not see yet, so that the multipliers swing
+                   between 0 and the cap (docs/safe_step_cost.md).
     """
 
     max_iter: int = 200
@@ -246,6 +252,7 @@ class SolverOptions:
     separation_method: str = "rows"
     separation_al_weight: float = 1e9
     separation_al_margin: float = 0.0
+    separation_al_pieces: int = 2
 
     @classmethod
     def real_time(cls, iterations: int = 1, **overrides) -> "SolverOptions":
@@ -263,7 +270,7 @@ class SolverOptions:
         if not isinstance(self.qp_fallback_marks_violated, bool):
             raise ValueError(f"qp_fallback_marks_violated must be a bool, got {self.qp_fallback_marks_violated!r}")
         for name, least in (("max_iter", 1), ("qp_active_set_iter", 1), ("qp_max_iter", 1), ("ls_steps", 1),
-                            ("qp_fallback_serial", 0)):
+                            ("qp_fallback_serial", 0), ("separation_al_pieces", 0)):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < least:
                 raise ValueError(f"{name} must be an int >= {least}, got {value!r}")

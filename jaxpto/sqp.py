@@ -23,7 +23,8 @@ g(x_k, o_k) >= 0 of `jaxpto.separation` on x_1..x_N. `SolverOptions.separation_m
   `SolverOptions.separation_penalty`;
 - "augmented_lagrangian": the PHR augmented-Lagrangian term (`augmented_term`, weight
   `separation_al_weight`) of g - `separation_al_margin` joins J in the Gauss-Newton model and
-  in the merit, so that the QP stays box-constrained, and after each iteration the
+  in the merit, so that the QP stays box-constrained (its pieces re-chosen at the QP's step
+  up to `separation_al_pieces` times: `augmented_step`), and after each iteration the
   multipliers are updated to clip(lam - weight (g - margin), 0, separation_penalty) (the cap
   makes it the exact penalty's method where the constraints cannot be met). They are carried
   as the rows' multipliers (c = -lam).
@@ -33,6 +34,7 @@ closer than braking allows).
 
 from __future__ import annotations
 
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -193,19 +195,69 @@ def linearise(xs, us, params: OCPParams, cfg: PlannerConfig, opts: SolverOptions
                                c_penalty=jnp.full(g.shape, opts.separation_penalty))
 
 
-def augmented_qp(model: QuadraticModel, sub: StageQP, lam, opts: SolverOptions) -> tuple[QuadraticModel, StageQP]:
-    """The separation rows of `linearise`'s QP moved into the Gauss-Newton model as
-    `augmented_term` of g - margin at the multipliers lam (N+1, M): with t = max(0, lam -
-    weight (g - margin)), the gradient -sum_m t C_m and the Hessian weight sum_{m: t > 0}
-    C_m C_m' (weight, margin: `opts.separation_al_weight`, `opts.separation_al_margin`).
-    Returns the model and the box-constrained QP."""
+def augmented_pieces(sub: StageQP, lam, opts: SolverOptions, dx=None):
+    """The augmented Lagrangian's pieces for `linearise`'s QP `sub` at the multipliers lam
+    (N+1, M): t = lam - weight (g - margin) (N+1, M; -inf where a constraint is absent), and
+    which constraints' quadratic piece is active at the step dx (N+1, 5): t - weight C dx > 0
+    (default dx = 0: t > 0). (weight, margin: `opts.separation_al_weight`,
+    `opts.separation_al_margin`.)"""
     weight = opts.separation_al_weight
-    t = jnp.where(jnp.isfinite(sub.c_lower),
-                  jnp.maximum(lam + weight * (sub.c_lower + opts.separation_al_margin), 0.0), 0.0)
-    gx = model.gx - jnp.einsum("km,kmi->ki", t, sub.C)
-    Hx = model.Hx + weight * jnp.einsum("km,kmi,kmj->kij", (t > 0.0).astype(t.dtype), sub.C, sub.C)
+    t = jnp.where(jnp.isfinite(sub.c_lower), lam + weight * (sub.c_lower + opts.separation_al_margin), -jnp.inf)
+    predicted = t if dx is None else t - weight * jnp.einsum("kmi,ki->km", sub.C, dx)
+    return t, predicted > 0.0
+
+
+def augmented_qp(model: QuadraticModel, sub: StageQP, t, active, opts: SolverOptions) -> tuple[QuadraticModel, StageQP]:
+    """The separation rows of `linearise`'s QP moved into the Gauss-Newton model as
+    `augmented_term` of their linearisation, with its pieces `active` (`augmented_pieces`):
+    the gradient -sum_m t C_m and the Hessian weight sum_m C_m C_m' over the active ones.
+    With the pieces active at dx = 0 this is the Gauss-Newton model of `augmented_term` at
+    the linearisation point. Returns the model and the box-constrained QP."""
+    gx = model.gx - jnp.einsum("km,kmi->ki", jnp.where(active, t, 0.0), sub.C)
+    Hx = model.Hx + opts.separation_al_weight * jnp.einsum("km,kmi,kmj->kij", active.astype(t.dtype), sub.C, sub.C)
     return (model._replace(gx=gx, Hx=Hx),
             sub._replace(Q=Hx, q=gx, C=None, c_lower=None, c_upper=None, c_penalty=None))
+
+
+def augmented_step(model: QuadraticModel, sub: StageQP, lam, warm_start: StageVectors, opts: SolverOptions):
+    """The QP step of the augmented Lagrangian at the multipliers lam (N+1, M), from
+    `linearise`'s model and QP with rows: the QP of the pieces active at the linearisation
+    point, then, up to `opts.separation_al_pieces` times while they change, the QP of the
+    pieces active at the last step (a semismooth Newton iteration on the linearised
+    augmented Lagrangian, whose minimiser, for a large weight, is close to the rows' QP
+    solution). The first QP has the fallback `opts` names; a later one that the active set
+    does not solve ends the loop at the last solved step, so that the fallback runs at most
+    once per SQP iteration. Returns (the QPStep of the last solved QP, with the iterations of
+    all of them; the model and QP it solved; the Gauss-Newton model at the linearisation
+    point, whose gradient is the merit's)."""
+    t, active = augmented_pieces(sub, lam, opts)
+    first_model, first_sub = augmented_qp(model, sub, t, active, opts)
+    step = qp_step(first_sub, warm_start, opts)
+    if opts.separation_al_pieces == 0:
+        return step, first_model, first_sub, first_model
+
+    def changed(c):
+        j, step, used, _, _ = c
+        return (j < opts.separation_al_pieces) & jnp.any(augmented_pieces(sub, lam, opts, step.solution.x)[1] != used)
+
+    without_fallback = dataclasses.replace(opts, qp_fallback=None)
+
+    def resolve(c):
+        j, step, used, last_model, last_sub = c
+        _, pieces = augmented_pieces(sub, lam, opts, step.solution.x)
+        m, s = augmented_qp(model, sub, t, pieces, opts)
+        new = qp_step(s, step.solution.multipliers, without_fallback)
+        iterations = step.solution.iterations + new.solution.iterations      # every QP's count
+        new = new._replace(solution=new.solution._replace(iterations=iterations))
+        old = step._replace(solution=step.solution._replace(iterations=iterations))
+        ok = new.solved
+        pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(ok, x, y), a, b)
+        return (jnp.where(ok, j + 1, opts.separation_al_pieces), pick(new, old), jnp.where(ok, pieces, used),
+                pick(m, last_model), pick(s, last_sub))
+
+    _, step, _, last_model, last_sub = jax.lax.while_loop(
+        changed, resolve, (jnp.array(0), step, active, first_model, first_sub))
+    return step, last_model, last_sub, first_model
 
 
 def updated_separation_multipliers(g, lam, opts: SolverOptions):
@@ -265,15 +317,16 @@ def _iterate(it: _Iterate, params: OCPParams, cfg: PlannerConfig, opts: SolverOp
     augmented, lam = uses_augmented_lagrangian(params, opts), None
     if augmented:
         lam = separation_multipliers(it.y)
-        model, sub = augmented_qp(model, sub, lam, opts)
-    step = qp_step(sub, it.y, opts)
+        step, model, sub, merit_model = augmented_step(model, sub, lam, it.y, opts)
+    else:
+        step, merit_model = qp_step(sub, it.y, opts), model
     qp = step.solution
     dx, du = qp.x, qp.u
     stat = stationarity(model, sub, dx, du)
 
     mu = jnp.maximum(it.mu, 1.1 * jnp.max(jnp.abs(qp.costate)))
     rho_sep = opts.separation_penalty
-    slope = merit_slope(model, sub, xs, dx, du, it.terms, mu, opts, bd)
+    slope = merit_slope(merit_model, sub, xs, dx, du, it.terms, mu, opts, bd)
     point_at = lambda alpha: (xs + alpha * dx, jnp.clip(us + alpha * du, bd.u_lo, bd.u_hi))
 
     def trial(alpha):

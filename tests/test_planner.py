@@ -183,6 +183,8 @@ def test_bad_input_raises_value_error_naming_it(pto3, call, match):
     (lambda: jaxpto.SolverOptions(separation_method="barrier"), "separation_method must be"),
     (lambda: jaxpto.SolverOptions(separation_al_weight=0.0), "separation_al_weight"),
     (lambda: jaxpto.SolverOptions(separation_al_margin=-0.01), "separation_al_margin"),
+    (lambda: jaxpto.SolverOptions(separation_al_pieces=-1), "separation_al_pieces"),
+    (lambda: jaxpto.SolverOptions(separation_al_pieces=1.5), "separation_al_pieces"),
     (lambda: jaxpto.solve_ocp(X0, SVS, np.nan), "y_goal"),
     (lambda: jaxpto.solve_ocp(X0, SVS, -6.0, init=(np.zeros((3, 5)), np.zeros((50, 2)))), "init"),
     (lambda: jaxpto.solve_ocp(np.r_[X0[:4], np.nan], SVS, -6.0), "x0 contains NaN"),

@@ -114,11 +114,14 @@ def comparison():
         margined = jaxpto.solve_ocp(x0, svs, y_goal, CFG, v_ref=15.0, valid=np.ones(3, bool),
                                     options=dataclasses.replace(AUGMENTED, separation_al_margin=MARGIN))
         polished = polish.solve(x0, svs, np.ones(3, bool), y_goal, 15.0, init=(ours.x, ours.u), separation_svs=kept)
+        augmented_polished = polish.solve(x0, svs, np.ones(3, bool), y_goal, 15.0, init=(augmented.x, augmented.u),
+                                          separation_svs=kept)
         guesses = initial_guesses(jnp.asarray(x0), y_goal, 15.0, CFG)
         best, _ = ipopt.solve_multistart(x0, svs, np.ones(3, bool), y_goal, 15.0,
                                          [(np.asarray(a), np.asarray(b)) for a, b in zip(*guesses)][:3],
                                          separation_svs=kept)
         rows.append(dict(name=name, ours=ours, polished=polished, best=best, augmented=augmented,
+                         augmented_polished=augmented_polished,
                          margined=margined, margined_g=smallest_separation(REF, margined.x, (kept, sides)),
                          violation=separation_violation(REF, ours.x, (kept, sides)),
                          augmented_violation=separation_violation(REF, augmented.x, (kept, sides))))
@@ -137,16 +140,20 @@ def test_safe_ocp_is_a_local_optimum_of_the_same_nlp(comparison):
         np.testing.assert_allclose(polished["x"], ours.x, atol=1e-5, err_msg=row["name"])
 
 
-def test_the_augmented_lagrangian_finds_ipopts_solution(comparison):
+def test_the_augmented_lagrangian_finds_a_solution_of_ipopts_nlp(comparison):
     """The same constraints imposed by the augmented Lagrangian around a box-constrained QP
-    (`SolverOptions(separation_method="augmented_lagrangian")`) converge to IPOPT's solution
-    of the same NLP, feasible by the reference's own evaluation."""
+    (`SolverOptions(separation_method="augmented_lagrangian")`) converge to a KKT point of the
+    same NLP, feasible by the reference's own evaluation: IPOPT started there stays there. It
+    is as good as IPOPT's best start (to 1 %), like the rows' solution; the two methods'
+    multi-starts need not pick the same local optimum."""
     for row in comparison:
-        augmented, polished = row["augmented"], row["polished"]
+        augmented, polished = row["augmented"], row["augmented_polished"]
         assert augmented.status == "converged", row["name"]
         assert row["augmented_violation"] <= 1e-6 and augmented.separation <= 1e-6, row["name"]
-        assert augmented.cost == pytest.approx(polished["cost"], rel=1e-6), row["name"]
-        np.testing.assert_allclose(augmented.x, polished["x"], atol=1e-5, err_msg=row["name"])
+        assert polished["success"] and polished["violation"] <= 1e-6, row["name"]
+        assert polished["cost"] == pytest.approx(augmented.cost, rel=1e-6), row["name"]
+        np.testing.assert_allclose(polished["x"], augmented.x, atol=1e-5, err_msg=row["name"])
+        assert augmented.cost <= 1.01 * row["best"]["cost"], row["name"]
 
 
 def test_the_augmented_lagrangians_margin_tightens_the_constraints(comparison):
@@ -174,6 +181,31 @@ def test_augmented_term_is_the_minimum_over_a_slack(pairs, weight):
     ours = float(sqp.augmented_term(jnp.asarray(g), jnp.asarray(lam), weight))
     assert ours == pytest.approx(brute, rel=1e-12, abs=0.5 * weight * 1.2e-5 ** 2 * len(g))
     assert ours <= brute + 1e-9 * (1.0 + abs(brute))    # the closed form is the exact minimum
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2 ** 32 - 1), st.sampled_from([0.0, 0.01]))
+def test_augmented_qp_is_the_linearised_term_where_its_pieces_were_chosen(seed, margin):
+    """The QP of the pieces active at a step dx (`sqp.augmented_pieces`) has, at dx, the
+    gradient of the PHR term of the linearised constraints g + C d (by autodiff of
+    `sqp.augmented_term`), and at dx = 0 its pieces are the term's own (t > 0)."""
+    rng = np.random.default_rng(seed)
+    K, M, weight = 8, 3, 1e9
+    present = rng.random((K, M)) < 0.8
+    g = rng.normal(0.0, 0.02, (K, M))
+    lam = rng.uniform(0.0, 2e7, (K, M)) * (rng.random((K, M)) < 0.5) * present
+    C, dx = rng.normal(size=(K, M, 5)), rng.normal(0.0, 0.01, (K, 5))
+    opts = dataclasses.replace(AUGMENTED, separation_al_weight=weight, separation_al_margin=margin)
+    sub = jaxpto.qp.StageQP(*(jnp.zeros(1),) * 15, C=jnp.asarray(C), c_lower=jnp.where(present, -g, -jnp.inf),
+                            c_upper=None, c_penalty=None)
+    zero = jaxpto.costs.QuadraticModel(jnp.zeros((K, 5)), jnp.zeros((K, 5, 5)), jnp.zeros(1), jnp.zeros(1))
+    model, _ = sqp.augmented_qp(zero, sub, *sqp.augmented_pieces(sub, jnp.asarray(lam), opts, jnp.asarray(dx)), opts)
+    gradient_at_dx = model.gx + jnp.einsum("kij,kj->ki", model.Hx, dx)
+    term = lambda d: sqp.augmented_term(jnp.where(present, g + jnp.einsum("kmi,ki->km", C, d), jnp.inf) - margin,
+                                        jnp.asarray(lam), weight)
+    np.testing.assert_allclose(gradient_at_dx, jax.grad(term)(jnp.asarray(dx)), rtol=1e-9, atol=1e-6)
+    t, active = sqp.augmented_pieces(sub, jnp.asarray(lam), opts)
+    np.testing.assert_array_equal(active, present & (lam - weight * (g - margin) > 0))
 
 
 def test_safe_ocp_is_as_good_as_ipopts_best_start(comparison):
