@@ -236,27 +236,28 @@ def augmented_step(model: QuadraticModel, sub: StageQP, lam, warm_start: StageVe
     if opts.separation_al_pieces == 0:
         return step, first_model, first_sub, first_model
 
-    def changed(c):
-        j, step, used, _, _ = c
-        return (j < opts.separation_al_pieces) & jnp.any(augmented_pieces(sub, lam, opts, step.solution.x)[1] != used)
-
+    pieces_at = lambda step: augmented_pieces(sub, lam, opts, step.solution.x)[1]
     without_fallback = dataclasses.replace(opts, qp_fallback=None)
 
+    def changed(c):
+        j, _, used, at_step, _, _ = c
+        return (j < opts.separation_al_pieces) & jnp.any(at_step != used)
+
     def resolve(c):
-        j, step, used, last_model, last_sub = c
-        _, pieces = augmented_pieces(sub, lam, opts, step.solution.x)
-        m, s = augmented_qp(model, sub, t, pieces, opts)
+        j, step, used, at_step, last_model, last_sub = c
+        m, s = augmented_qp(model, sub, t, at_step, opts)
         new = qp_step(s, step.solution.multipliers, without_fallback)
         iterations = step.solution.iterations + new.solution.iterations      # every QP's count
         new = new._replace(solution=new.solution._replace(iterations=iterations))
         old = step._replace(solution=step.solution._replace(iterations=iterations))
         ok = new.solved
         pick = lambda a, b: jax.tree.map(lambda x, y: jnp.where(ok, x, y), a, b)
-        return (jnp.where(ok, j + 1, opts.separation_al_pieces), pick(new, old), jnp.where(ok, pieces, used),
-                pick(m, last_model), pick(s, last_sub))
+        step = pick(new, old)
+        return (jnp.where(ok, j + 1, opts.separation_al_pieces), step, jnp.where(ok, at_step, used),
+                pieces_at(step), pick(m, last_model), pick(s, last_sub))
 
-    _, step, _, last_model, last_sub = jax.lax.while_loop(
-        changed, resolve, (jnp.array(0), step, active, first_model, first_sub))
+    _, step, _, _, last_model, last_sub = jax.lax.while_loop(
+        changed, resolve, (jnp.array(0), step, active, pieces_at(step), first_model, first_sub))
     return step, last_model, last_sub, first_model
 
 

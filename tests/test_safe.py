@@ -204,7 +204,7 @@ def test_augmented_qp_is_the_linearised_term_where_its_pieces_were_chosen(seed, 
     term = lambda d: sqp.augmented_term(jnp.where(present, g + jnp.einsum("kmi,ki->km", C, d), jnp.inf) - margin,
                                         jnp.asarray(lam), weight)
     np.testing.assert_allclose(gradient_at_dx, jax.grad(term)(jnp.asarray(dx)), rtol=1e-9, atol=1e-6)
-    t, active = sqp.augmented_pieces(sub, jnp.asarray(lam), opts)
+    _, active = sqp.augmented_pieces(sub, jnp.asarray(lam), opts)
     np.testing.assert_array_equal(active, present & (lam - weight * (g - margin) > 0))
 
 
