@@ -16,7 +16,7 @@ import jax
 
 from jaxpto.planner import PlannerPolicy
 
-from .cli_options import add_planner_options, planner_config, runs
+from .cli_options import add_planner_options, check_config_overrides, describe_overrides, planner_config, runs
 from .closed_loop import check_dt, run_episode
 from .metrics import episode_metrics
 from .report import table
@@ -41,7 +41,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--plot", metavar="DIR", help="write PNG figures like the paper's into DIR")
     parser.add_argument("--no-timing", action="store_true",
                         help="skip the per-step latency measurement (T_solve)")
-    return parser.parse_args(argv)
+    args = parser.parse_args(argv)
+    check_config_overrides(parser, args)
+    return args
 
 
 def load_scenario(args) -> Scenario:
@@ -67,13 +69,14 @@ def main(argv=None) -> int:
     try:
         scenario = load_scenario(args)
         for preset in args.preset:
-            check_dt(scenario.dt, planner_config(preset))
+            check_dt(scenario.dt, planner_config(preset, args.overrides))
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
     selected = runs(args)
     print(f"jaxpto on {jax.devices()[0].platform.upper()} ({platform.processor() or platform.machine()}), "
-          f"{scenario.n_svs} SVs, {scenario.duration:g} s, presets {', '.join(dict.fromkeys(args.preset))}",
+          f"{scenario.n_svs} SVs, {scenario.duration:g} s, presets {', '.join(dict.fromkeys(args.preset))}"
+          f"{'; --set' + describe_overrides(args.overrides) if args.overrides else ''}",
           flush=True)
     results, logs, info = {}, {}, {}
     for run in selected:
@@ -94,11 +97,12 @@ def main(argv=None) -> int:
               f"{metrics['collisions']} footprint collisions", flush=True)
     for preset in dict.fromkeys(run.preset for run in selected):
         rows = {run.name: results[run.label] for run in selected if run.preset == preset}
-        print(f"\nTable II, preset '{preset}'" + (" (the safe formulation)" if preset == "default" else ""))
+        print(f"\nTable II, preset '{preset}'" + (" (the safe formulation)" if preset == "default" else "")
+              + (f", changed by --set{describe_overrides(args.overrides)}" if args.overrides else ""))
         print(table(rows, preset))
     if args.json:
         with open(args.json, "w") as f:
-            json.dump(dict(presets=args.preset, scenario=scenario.to_dict(), metrics=results, runs=info,
+            json.dump(dict(presets=args.preset, overrides=dict(args.overrides), scenario=scenario.to_dict(), metrics=results, runs=info,
                            jax=jax.__version__, device=str(jax.devices()[0])), f, indent=2)
         print(f"\nwrote {args.json}")
     if args.plot:

@@ -19,7 +19,7 @@ import sys
 
 import jax
 
-from .cli_options import add_planner_options, runs
+from .cli_options import add_planner_options, check_config_overrides, describe_overrides, runs
 
 
 def parse_args(argv=None) -> argparse.Namespace:
@@ -51,6 +51,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--num-processes", type=int, default=1, help="multi-process run: number of processes")
     parser.add_argument("--process-id", type=int, default=0, help="multi-process run: this process's index")
     args = parser.parse_args(argv)
+    check_config_overrides(parser, args)
     if args.n < 1:
         parser.error("--n must be >= 1")
     if args.n_svs is not None and args.n_svs < 1:
@@ -93,7 +94,8 @@ def main(argv=None) -> int:
     if lead:
         print(f"jaxpto batch on {jax.device_count()} {jax.devices()[0].platform.upper()} device(s) in "
               f"{jax.process_count()} process(es) ({platform.processor() or platform.machine()}): "
-              f"{args.n} scenarios per setting, seed {args.seed}, presets {', '.join(dict.fromkeys(args.preset))}",
+              f"{args.n} scenarios per setting, seed {args.seed}, presets {', '.join(dict.fromkeys(args.preset))}"
+              f"{'; --set' + describe_overrides(args.overrides) if args.overrides else ''}",
               flush=True)
     selected, summaries, timings, episodes = runs(args), {}, {}, {}
     for setting in settings:

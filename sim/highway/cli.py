@@ -25,7 +25,7 @@ BASELINE = "highway-idm"
 def parse_args(argv=None) -> argparse.Namespace:
     from jaxpto.candidates import PRESETS
 
-    from ..cli_options import CONFIGS
+    from ..cli_options import CONFIGS, add_config_overrides, check_config_overrides
     from ..drivers import DRIVERS
 
     parser = argparse.ArgumentParser(
@@ -39,6 +39,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--preset", nargs="+", choices=tuple(CONFIGS), default=["default"],
                         help="the planners' parameters: 'default' (the safe formulation), 'reproduction' "
                              "(the paper's formulation, lambda = 5e5), 'paper' (lambda = 5); default: default")
+    add_config_overrides(parser)
     parser.add_argument("--episodes", type=int, default=20, help="episodes per driver and density (default 20)")
     parser.add_argument("--density", type=float, nargs="+", default=[1.0, 2.0],
                         help="highway-env's vehicles_density, one or more (default: 1 2)")
@@ -55,6 +56,7 @@ def parse_args(argv=None) -> argparse.Namespace:
                         help="write a Rerun recording of each jaxpto driver's first episode at the first density")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
+    check_config_overrides(parser, args)
     for name in ("episodes", "lanes", "vehicles"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1")
@@ -73,7 +75,7 @@ def drivers(args, road) -> dict:
 
     names = [name for name in args.planner if name != BASELINE]
     configure = lambda cfg: planner_config_for(road, cfg.replace(v_goal=args.v_goal))
-    out = {run.label: run.policy for run in select_runs(names, args.preset, configure)}
+    out = {run.label: run.policy for run in select_runs(names, args.preset, configure, args.overrides)}
     out[BASELINE] = HighwayEnvDriver(args.v_goal)
     return out
 
