@@ -1,7 +1,8 @@
 """Two `python -m sim batch --out` runs on the same scenarios, side by side, with paired differences.
 
-Each FILE:RUN names a run of a file (RUN as the file's keys, e.g. `pto3/mixed`; without it,
-the file's only run). Both must have the same seed, traffic setting, SV count and duration;
+Each FILE:RUN names a run of a file (RUN as the file's keys, planner/setting, e.g.
+`pto3/mixed`; without it, the file's only run). Both must have the same seed, traffic setting
+(the key's second part), SV count and duration;
 a larger batch begins with a smaller one (`sim.random_scenarios`), so their first --n
 episodes (default: the smaller run's) are the same scenarios. Prints the statistics table of
 each (`sim.stats.table`: rates with 95 % Wilson intervals) and, per metric, both means and
@@ -22,11 +23,11 @@ import numpy as np
 from sim.stats import summarise, table
 
 METRICS = ("contacts", "ev_at_fault", "no_safe", "e_mean", "L_long", "A_mean", "P_LC", "P_safe")
-SAME = ("seed", "behaviour", "n_svs", "duration")
+SAME = ("seed", "n_svs", "duration")
 
 
 def load(spec: str, parser: argparse.ArgumentParser):
-    """(label, args, episodes {metric: (n,) array}) of FILE[:RUN]."""
+    """(label, args, setting, episodes {metric: (n,) array}) of FILE[:RUN]."""
     path, _, key = spec.partition(":")
     with open(path) as f:
         data = json.load(f)
@@ -35,8 +36,8 @@ def load(spec: str, parser: argparse.ArgumentParser):
         key = next(iter(runs))
     if key not in runs:
         parser.error(f"{path} has runs {sorted(runs)}: name one as {path}:RUN")
-    label = f"{key.split('/')[0]} [{pathlib.Path(path).stem}]"
-    return label, data["args"], {m: np.asarray(v, float) for m, v in runs[key].items()}
+    planner, _, setting = key.partition("/")
+    return f"{planner} [{pathlib.Path(path).stem}]", data["args"], setting, {m: np.asarray(v, float) for m, v in runs[key].items()}
 
 
 def main(argv=None):
@@ -45,15 +46,14 @@ def main(argv=None):
     parser.add_argument("second", metavar="FILE[:RUN]")
     parser.add_argument("--n", type=int, default=None, help="the first n episodes of both (default: all of the smaller)")
     args = parser.parse_args(argv)
-    (label_a, args_a, a), (label_b, args_b, b) = load(args.first, parser), load(args.second, parser)
-    differ = [k for k in SAME if args_a.get(k) != args_b.get(k)]
+    (label_a, args_a, setting, a), (label_b, args_b, setting_b, b) = load(args.first, parser), load(args.second, parser)
+    differ = [k for k in SAME if args_a.get(k) != args_b.get(k)] + (["setting"] if setting != setting_b else [])
     if differ:
         parser.error(f"the runs are not on the same scenarios: they differ in {differ}")
     n = min(len(a["contacts"]), len(b["contacts"])) if args.n is None else args.n
     if not 1 <= n <= min(len(a["contacts"]), len(b["contacts"])):
         parser.error(f"--n must be in 1..{min(len(a['contacts']), len(b['contacts']))}")
     a, b = ({m: v[:n] for m, v in e.items()} for e in (a, b))
-    setting = args_a["behaviour"]
     print(f"the first {n} scenarios of seed {args_a['seed']}, setting {setting!r}\n")
     print(table({(label_a, setting): summarise(a), (label_b, setting): summarise(b)}))
     print("\n| metric | first mean | second mean | paired median second - first |\n|---|---|---|---|")
