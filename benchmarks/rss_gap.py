@@ -10,8 +10,8 @@ leader that shares the EV's lane (its footprint overlaps the EV's across the roa
 |oy - py| < WIDTH) with that distance. It prints how many steps each EV spends closer than
 the RSS distance, the median and the largest shortfall (m) and where it happened, the
 smallest time to contact with such a leader (bumper gap / closing speed, at constant
-speeds, while the gap is positive), beside e_mean and L_long: how much of the paper's cruise speed is bought inside
-the gap the safe formulation keeps.
+speeds, while the gap is positive), beside e_mean and L_long: how much of the paper's
+cruise speed is bought inside the gap the safe formulation keeps.
 
 Run:  python benchmarks/rss_gap.py
 """

@@ -43,3 +43,10 @@ def test_set_refuses_what_planner_config_does_not_accept(parse, item, message, c
         parse(["--set", item])
     assert exit_.value.code == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("item, message", [("v_goal=20", "comes from --v-goal"), ("lanes=-8,-4", "comes from the road")])
+def test_highway_refuses_to_set_what_its_road_and_v_goal_decide(item, message, capsys):
+    with pytest.raises(SystemExit):
+        highway_args(["--set", item])
+    assert message in capsys.readouterr().err

@@ -57,6 +57,9 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = parser.parse_args(argv)
     check_config_overrides(parser, args)
+    decided = {"v_goal": "--v-goal", "lanes": "the road (--lanes)"}     # by `drivers`
+    for name in set(dict(args.overrides)) & set(decided):
+        parser.error(f"--set {name}: the ego's {name} comes from {decided[name]}")
     for name in ("episodes", "lanes", "vehicles"):
         if getattr(args, name) < 1:
             parser.error(f"--{name} must be >= 1")
