@@ -50,9 +50,10 @@ def main(argv=None):
     differ = [k for k in SAME if args_a.get(k) != args_b.get(k)] + (["setting"] if setting != setting_b else [])
     if differ:
         parser.error(f"the runs are not on the same scenarios: they differ in {differ}")
-    n = min(len(a["contacts"]), len(b["contacts"])) if args.n is None else args.n
-    if not 1 <= n <= min(len(a["contacts"]), len(b["contacts"])):
-        parser.error(f"--n must be in 1..{min(len(a['contacts']), len(b['contacts']))}")
+    common = min(len(a["contacts"]), len(b["contacts"]))      # episodes both runs have
+    n = common if args.n is None else args.n
+    if not 1 <= n <= common:
+        parser.error(f"--n must be in 1..{common}")
     a, b = ({m: v[:n] for m, v in e.items()} for e in (a, b))
     print(f"the first {n} scenarios of seed {args_a['seed']}, setting {setting!r}\n")
     print(table({(label_a, setting): summarise(a), (label_b, setting): summarise(b)}))
