@@ -34,7 +34,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 
     from .random_scenarios import SETTINGS
     from .surrogate import SOFTNESS, TEMPERATURE, LossWeights
-    from .tune import DEFAULT_NAMES
+    from .tune import DEFAULT_NAMES, check_names
 
     parser = argparse.ArgumentParser(
         prog="python -m sim tune",
@@ -74,6 +74,10 @@ def parse_args(argv=None) -> argparse.Namespace:
             parser.error(f"--{name.replace('_', '-')} must be > 0")
     if not args.temperature >= 0 or min(args.weights) < 0:
         parser.error("--temperature and --weights must be >= 0")
+    try:                       # before any scenario is drawn or program compiled
+        check_names(args.params, CONFIGS[args.start]())
+    except ValueError as err:
+        parser.error(str(err))
     return args
 
 

@@ -12,8 +12,10 @@ import pytest
     (["--learning-rate", "-1"], "--learning-rate must be > 0"),
     (["--planner", "idm-mobil"], "invalid choice"),
     (["--params", "nope", "--train", "1", "--test", "1"], "cannot tune ['nope']"),
+    (["--params", "v_min"], "['v_min'] must be positive in the starting config"),   # v_min = 0: no logarithm
 ])
 def test_bad_arguments_are_refused(args, message):
+    """Refused by the parser (exit status 2), before any scenario is drawn or program compiled."""
     run = subprocess.run([sys.executable, "-m", "sim", "tune", *args], capture_output=True, text=True, timeout=300)
     assert run.returncode == 2, run.stdout + run.stderr
     assert message in run.stderr
