@@ -34,14 +34,17 @@ jax.config.update("jax_enable_x64", True)
 # tests that run programs other tests compile too (the paper's episodes): last, so that they
 # find them in the persistent cache instead of compiling them again at the same time
 RUN_LAST = ("test_notebooks.py", "test_cli_")
-# modules that run the same episode: one worker
-SHARED_GROUPS = {"tests/test_plots.py": "tests/test_rerun.py"}
+# modules, and notebooks, that run the same episodes: one worker, one after the other, so that
+# the second loads the first's programs from the cache (03 repeats 02's PTO1/3/6 episodes: 73
+# instead of 125 s alone on 2 cores)
+SHARED_GROUPS = {"tests/test_plots.py": "tests/test_rerun.py",
+                 "test_notebook_runs[03_batched_what_if.ipynb]": "test_notebook_runs[02_paper_experiment.ipynb]"}
 
 
 def pytest_collection_modifyitems(session, config, items):
     """With `-n 2 --dist loadgroup` (the README's command) each test module runs on one
     worker, so that its module-scoped fixtures and compiled programs are made once; each
-    notebook is a group of its own."""
+    notebook is a group of its own, but for SHARED_GROUPS."""
     for item in items:
         group = item.name if "test_notebooks.py" in item.nodeid else item.nodeid.split("::")[0]
         item.add_marker(pytest.mark.xdist_group(SHARED_GROUPS.get(group, group)))
