@@ -108,13 +108,9 @@ def main(argv=None) -> int:
         shown = ", ".join(f"{n} {v:.4g}" for n, v in values.items())
         print(f"  iteration {i:3d}  loss {loss:.4f}  at {shown}  ({time.perf_counter() - begin:.0f} s)", flush=True)
 
-    try:
-        result = tune(policy, train, args.params, iterations=args.iterations, learning_rate=args.learning_rate,
-                      temperature=args.temperature, weights=LossWeights(*args.weights), softness=args.softness,
-                      callback=progress)
-    except ValueError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
+    result = tune(policy, train, args.params, iterations=args.iterations, learning_rate=args.learning_rate,
+                  temperature=args.temperature, weights=LossWeights(*args.weights), softness=args.softness,
+                  callback=progress)
     print(f"compiled the value-and-gradient program in {result.compile_s:.1f} s; {args.iterations} iterations "
           f"in {result.wall_s:.1f} s ({result.wall_s / args.iterations:.1f} s each). Best: iteration {result.best}, "
           f"loss {result.loss[result.best]:.4f} (start {result.loss[0]:.4f}): "
