@@ -10,9 +10,12 @@ blocks to spread the machine's drift over both:
              warm-started step by step) on the planning problems of the paper's scenario
     episode  the whole 20 s PTO6 episode (`sim.run_episode`, compiled program, T_solve off)
 
+in the paper's formulation (`--preset reproduction`, the default) or the safe one
+(`--preset default`, `PlannerConfig()`; both revisions must have it).
+
 Both versions must keep the public calls `Planner(cfg, name)`, `.init`, `.step`,
 `sim.paper_scenario`, `sim.run_episode(scenario, planner, time_steps=False)`.
-Run:  python benchmarks/ab_release.py [--against HEAD~1] [--planner pto6] [--blocks 10]
+Run:  python benchmarks/ab_release.py [--against HEAD~1] [--planner pto6] [--preset reproduction] [--blocks 10]
 """
 
 from __future__ import annotations
@@ -55,16 +58,19 @@ def import_revision(revision: str):
     return importlib.import_module("jaxpto_prev"), importlib.import_module("sim_prev")
 
 
-def paper_formulation(jaxpto_module):
-    """The paper's formulation with lambda = 5e5: `PlannerConfig.reproduction()`, which a
-    release before the safe formulation called `PlannerConfig()`."""
+def preset_config(jaxpto_module, preset: str):
+    """`preset` "default": `PlannerConfig()`; "reproduction": the paper's formulation with
+    lambda = 5e5, `PlannerConfig.reproduction()`, which a release before the safe formulation
+    called `PlannerConfig()`."""
     config = jaxpto_module.PlannerConfig
+    if preset == "default":
+        return config()
     return config.reproduction() if hasattr(config, "reproduction") else config()
 
 
-def step_times(jaxpto_module, name: str, ego, svs) -> np.ndarray:
+def step_times(jaxpto_module, name: str, preset: str, ego, svs) -> np.ndarray:
     """Wall time (s) of each planning step on the recorded problems, after a compiling call."""
-    planner = jaxpto_module.Planner(paper_formulation(jaxpto_module), name)
+    planner = jaxpto_module.Planner(preset_config(jaxpto_module, preset), name)
     memory = planner.init(ego[0])
     jax.block_until_ready(planner.step(memory, ego[0], svs[0]))
     times = np.empty(len(ego))
@@ -76,8 +82,8 @@ def step_times(jaxpto_module, name: str, ego, svs) -> np.ndarray:
     return times
 
 
-def episode_time(jaxpto_module, sim_module, name: str) -> float:
-    planner = jaxpto_module.Planner(paper_formulation(jaxpto_module), name)
+def episode_time(jaxpto_module, sim_module, name: str, preset: str) -> float:
+    planner = jaxpto_module.Planner(preset_config(jaxpto_module, preset), name)
     return sim_module.run_episode(sim_module.paper_scenario(), planner, time_steps=False).episode_wall_s
 
 
@@ -85,23 +91,24 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--against", default="HEAD~1", help="git revision to compare with (default HEAD~1)")
     parser.add_argument("--planner", default="pto6")
+    parser.add_argument("--preset", default="reproduction", choices=("reproduction", "default"))
     parser.add_argument("--blocks", type=int, default=10, help="alternating blocks of each measurement")
     args = parser.parse_args(argv)
     jaxpto_prev, sim_prev = import_revision(args.against)
-    log = sim.run_episode(sim.paper_scenario(), jaxpto.Planner(paper_formulation(jaxpto), args.planner),
+    log = sim.run_episode(sim.paper_scenario(), jaxpto.Planner(preset_config(jaxpto, args.preset), args.planner),
                           time_steps=False)
     ego, svs = log.ego[:-1], log.svs[:-1]
     versions = {"this checkout": (jaxpto, sim), args.against: (jaxpto_prev, sim_prev)}
     steps = {v: [] for v in versions}
     episodes = {v: [] for v in versions}
     for v, (j, s) in versions.items():               # compile both before timing
-        step_times(j, args.planner, ego[:2], svs[:2])
-        episode_time(j, s, args.planner)
+        step_times(j, args.planner, args.preset, ego[:2], svs[:2])
+        episode_time(j, s, args.planner, args.preset)
     for block in range(args.blocks):
         for v, (j, s) in (versions.items() if block % 2 == 0 else reversed(versions.items())):
-            steps[v].append(step_times(j, args.planner, ego, svs))
-            episodes[v].append(episode_time(j, s, args.planner))
-    print(f"{args.planner.upper()} on the paper's scenario, JAX {jax.__version__} on {jax.devices()[0]}, "
+            steps[v].append(step_times(j, args.planner, args.preset, ego, svs))
+            episodes[v].append(episode_time(j, s, args.planner, args.preset))
+    print(f"{args.planner.upper()} ({args.preset} preset) on the paper's scenario, JAX {jax.__version__} on {jax.devices()[0]}, "
           f"{args.blocks} alternating blocks ({len(ego)} steps, 1 episode each)\n")
     print("| version | step median ms | step p90 ms | episode median s |")
     print("|---|---|---|---|")

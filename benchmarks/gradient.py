@@ -66,8 +66,8 @@ def bench_ocp(cfg, ego, svs):
         r = solve(x0, svs, values, init)
         return jnp.sum(w_x * r.x) + jnp.sum(w_u * r.u) + 1e-6 * r.cost, r
 
-    forward = jax.jit(solve)
-    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2), has_aux=True))
+    forward = jaxpto.jit(solve)
+    value_and_grad = jaxpto.jit(jax.value_and_grad(loss, argnums=(0, 1, 2), has_aux=True))
     values = {k: jnp.asarray(v) for k, v in cfg.tunable().items()}
     init = jaxpto.guesses.initial_guesses(ego[0], y_goal, cfg.v_goal, cfg)
     init = (init[0][0], init[1][0])
@@ -98,8 +98,8 @@ def bench_planner(cfg, ego, svs):
         plan, memory = step(memory, x, svs, values)
         return jnp.sum(w_x * plan.x) + jnp.sum(w_u * plan.u) + 1e-6 * jnp.sum(plan.cost), (plan, memory)
 
-    forward = jax.jit(step)
-    value_and_grad = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2), has_aux=True))
+    forward = jaxpto.jit(step)
+    value_and_grad = jaxpto.jit(jax.value_and_grad(loss, argnums=(0, 1, 2), has_aux=True))
     values = {k: jnp.asarray(v) for k, v in cfg.tunable().items()}
     memory = planner.init(ego[0])
     _, compile_forward = _timed(forward, memory, ego[0], svs[0], values)

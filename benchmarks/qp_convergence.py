@@ -59,7 +59,7 @@ def record_first_qps(planner: jaxpto.Planner, ego, svs):
     targets = jnp.asarray(planner.targets)
     bd = sqp.Bounds.of(cfg)
 
-    @jax.jit
+    @jaxpto.jit
     def first_qps(memory, x, s):
         params = ocp_params(x, s, targets[:, 0], targets[:, 1], cfg)
 
@@ -93,9 +93,9 @@ def infeasible_qps(reference):
 def solve_all(qps, warm, tol: float):
     """{method: QPSolution} over the flattened (K * B) QPs."""
     qps, warm = flat(qps), flat(warm)
-    active = lambda cap: jax.jit(jax.vmap(lambda q, y: active_set.solve(q, y, cap, tol)))(qps, warm)
+    active = lambda cap: jaxpto.jit(jax.vmap(lambda q, y: active_set.solve(q, y, cap, tol)))(qps, warm)
     return {"active set x12": active(PLANNER_OPTIONS.qp_active_set_iter), "active set x60": active(60),
-            "interior point": jax.jit(jax.vmap(lambda q: interior_point.solve(q, 40, tol)))(qps)}
+            "interior point": jaxpto.jit(jax.vmap(lambda q: interior_point.solve(q, 40, tol)))(qps)}
 
 
 def report(formulation: str, solutions) -> list[str]:
@@ -149,7 +149,7 @@ def stay_infeasible(qps, reference, scale: float) -> str:
     (the rest were infeasible only because the penalty is not exact for them)."""
     qps, infeasible = flat(qps), infeasible_qps(reference)
     scaled = qps._replace(c_penalty=qps.c_penalty * scale)
-    sol = jax.jit(jax.vmap(lambda q: interior_point.solve(q, 60, PLANNER_OPTIONS.qp_tol)))(scaled)
+    sol = jaxpto.jit(jax.vmap(lambda q: interior_point.solve(q, 60, PLANNER_OPTIONS.qp_tol)))(scaled)
     still = np.asarray(sol.violation)[infeasible] > INFEASIBLE_VIOLATION
     return (f"with the separation penalty x{scale:g}, {still.sum()} of the {infeasible.sum()} stay infeasible "
             f"(the interior point, 60 iterations: {100 * np.asarray(sol.converged)[infeasible].mean():.1f} % converged)")

@@ -61,10 +61,10 @@ def main() -> None:
     point = {n: jnp.log(jnp.asarray(getattr(policy.cfg, n), jnp.float64)) for n in args.params}
     timings = {}
     start = time.perf_counter()
-    grad_fn = jax.jit(jax.value_and_grad(lambda lv, s: jnp.mean(run(lv, s, sim.surrogate.TEMPERATURE)[0])))
+    grad_fn = jaxpto.jit(jax.value_and_grad(lambda lv, s: jnp.mean(run(lv, s, sim.surrogate.TEMPERATURE)[0])))
     grad_fn = grad_fn.lower(point, scenarios).compile()
-    soft_fn = jax.jit(lambda lv, s: run(lv, s, sim.surrogate.TEMPERATURE)).lower(point, scenarios).compile()
-    hard_fn = jax.jit(lambda lv, s: run(lv, s, 0.0)).lower(point, scenarios).compile()
+    soft_fn = jaxpto.jit(lambda lv, s: run(lv, s, sim.surrogate.TEMPERATURE)).lower(point, scenarios).compile()
+    hard_fn = jaxpto.jit(lambda lv, s: run(lv, s, 0.0)).lower(point, scenarios).compile()
     timings["compile (3 programs)"] = time.perf_counter() - start
     start = time.perf_counter()
     loss0, grad = jax.block_until_ready(grad_fn(point, scenarios))

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpto.compile import jit
 from jaxpto.config import PlannerConfig
 from jaxpto.costs import barrier
 from jaxpto.geometry import footprints_overlap
@@ -37,7 +38,7 @@ def _overlaps(ego, svs):
     return jax.vmap(footprints_overlap)(ego[1:], svs[1:])
 
 
-_collision_steps = jax.jit(lambda ego, svs: jnp.any(_overlaps(ego, svs), axis=-1))
+_collision_steps = jit(lambda ego, svs: jnp.any(_overlaps(ego, svs), axis=-1))
 
 
 @in_float64
@@ -61,7 +62,7 @@ def _switch_back_mask(y_goal, dt: float, window: float = SWITCH_BACK_WINDOW):
     return switch & back
 
 
-_switch_back_mask_jit = jax.jit(_switch_back_mask, static_argnums=(1, 2))
+_switch_back_mask_jit = jit(_switch_back_mask, static_argnums=(1, 2))
 
 
 @in_float64
@@ -80,7 +81,7 @@ def _perceived_index(ego, svs, n_perceived: int):
     return jax.vmap(lambda x, sv: perceive(x, sv, n_perceived)[2])(ego, svs)
 
 
-_perceived_index_jit = jax.jit(_perceived_index, static_argnums=2)
+_perceived_index_jit = jit(_perceived_index, static_argnums=2)
 
 
 @in_float64
@@ -143,8 +144,8 @@ def decision_arrays(info) -> dict:
     return dict(y_goal=info.y_goal, admissible=info.admissible if isinstance(info, Plan) else None)
 
 
-_trajectory_metrics = jax.jit(trajectory_metrics, static_argnames=("cfg",))
-_min_barrier = jax.jit(min_barrier, static_argnames=("cfg",))
+_trajectory_metrics = jit(trajectory_metrics, static_argnames=("cfg",))
+_min_barrier = jit(min_barrier, static_argnames=("cfg",))
 
 
 @in_float64

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpto.compile import jit
 from jaxpto.config import PlannerConfig
 from jaxpto.geometry import LENGTH
 from jaxpto.precision import in_float64
@@ -154,12 +155,12 @@ def avoidable(scenario: Scenario, ev_brake: float = 6.0):
                              ResponsibilityParams(braking=ev_brake)).ev_at_fault)
 
 
-@jax.jit
+@jit
 def _indexed_keys(key, first):
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(first + jnp.arange(_CANDIDATES))
 
 
-_candidates = jax.jit(jax.vmap(lambda key, s: (lambda c: (c, avoidable(c, s.ev_brake)))(_sample(key, s)),
+_candidates = jit(jax.vmap(lambda key, s: (lambda c: (c, avoidable(c, s.ev_brake)))(_sample(key, s)),
                                in_axes=(0, None)), static_argnums=1)
 
 

@@ -23,6 +23,7 @@ import numpy as np
 import optax
 from jax.sharding import Mesh, PartitionSpec
 
+from jaxpto.compile import jit
 from jaxpto.config import TUNABLE, PlannerConfig
 from jaxpto.geometry import LENGTH, WIDTH
 from jaxpto.planner import PlannerPolicy
@@ -129,7 +130,7 @@ def tune(policy: PlannerPolicy, scenarios: Scenario, names: Sequence[str] = DEFA
 
     loss = lambda log_values, scenarios: mean_loss(terms(log_values, scenarios))
     start = time.perf_counter()
-    value_and_grad = jax.jit(jax.value_and_grad(loss, has_aux=True)).lower(log_values, scenarios).compile()
+    value_and_grad = jit(jax.value_and_grad(loss, has_aux=True)).lower(log_values, scenarios).compile()
     compile_s = time.perf_counter() - start
     optimiser = optax.adam(learning_rate)
     state = optimiser.init(log_values)

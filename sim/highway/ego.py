@@ -21,16 +21,16 @@ same lane).
 
 from __future__ import annotations
 
-import jax
 import numpy as np
 from highway_env.vehicle.controller import ControlledVehicle
 
+from jaxpto.compile import jit
 from jaxpto.model import rk4_step
 from jaxpto.precision import float64
 
 from . import frames
 
-_rk4 = jax.jit(rk4_step, static_argnums=2)
+_rk4 = jit(rk4_step, static_argnums=2)
 
 
 class JaxptoEgo(ControlledVehicle):
