@@ -1,4 +1,5 @@
-"""Test-session set-up: float64 for the test process, and one persistent XLA compilation cache.
+"""Test-session set-up: float64 for the test process, one persistent XLA compilation cache, and
+jaxpto's XLA emitters for the tests' own programs.
 
 The tests call jaxpto's traceable internals (`sqp.solve`, the QP methods, `sim.simulate`),
 which need JAX's 64-bit mode, so this process enables it, as a user of those internals does
@@ -23,6 +24,15 @@ import tempfile
 _OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
 if _OWN_CACHE:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="jaxpto-tests-xla-cache-")
+
+# jaxpto's programs compile with XLA's classic elemental emitters (`jaxpto.compile`); the
+# tests' own programs (reference computations, array operations outside jit) compile with
+# them too, in this process, its subprocesses and the notebook kernels: twice as fast for the
+# thousands of small programs of single operations (the suite: 622 against 841-865 s on
+# 2026-12-24)
+_EMITTERS = "--xla_cpu_use_fusion_emitters=false"
+if _EMITTERS not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_EMITTERS}".strip()
 
 import jax  # noqa: E402  (after the environment is set)
 import pytest  # noqa: E402
