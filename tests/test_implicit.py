@@ -17,8 +17,7 @@ import pytest
 import jaxpto
 from jaxpto import sqp
 from jaxpto.config import SolverOptions
-from jaxpto.guesses import initial_guesses
-from ocp_problems import problems
+from ocp_problems import initial_guesses, problems
 
 OPTS = SolverOptions(tol_stat=1e-11, tol_feas=1e-11, qp_tol=1e-12, max_iter=100)
 TUNED = ("q_py", "q_v", "r_a", "qt_py", "safety_lambda", "ell_a", "ell_b", "v_max", "a_min", "a_max",

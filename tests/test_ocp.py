@@ -15,8 +15,7 @@ import numpy as np
 import pytest
 
 import jaxpto
-from jaxpto.guesses import initial_guesses
-from ocp_problems import problems
+from ocp_problems import initial_guesses, problems
 from reference_ipopt import IpoptOCP, default_params, max_violation
 
 PROBLEMS = problems()

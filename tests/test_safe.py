@@ -15,10 +15,9 @@ from hypothesis import strategies as st
 import jaxpto
 import sim
 from jaxpto import sqp
-from jaxpto.guesses import initial_guesses
 from jaxpto.perception import perceive_lanes
 from jaxpto.separation import separation
-from ocp_problems import overlap
+from ocp_problems import initial_guesses, overlap
 from reference_ipopt import IpoptOCP, default_params, separation_g, separation_violation, smallest_separation
 
 CFG = jaxpto.PlannerConfig()
