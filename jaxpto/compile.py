@@ -11,7 +11,7 @@ XLA's DebugOptions, which every backend accepts and only the CPU backend reads:
   (`xla_cpu_use_fusion_emitters`). jaxpto's programs are many small fusions inside nested
   loops (the SQP's, the QP's, the Riccati sweeps', the episode's), and the fusion emitters
   spend longer generating code for them that runs no faster. With the classic emitters the
-  batched SQP compiles in 14-42 % less time and runs in 13-31 % less at 6 to 1024 candidates,
+  batched SQP takes 14-42 % less time to compile and 13-31 % less to run at 6 to 1024 candidates,
   with bitwise the same iterates (README, "Benchmarks", 2026-12-24).
 """
 
