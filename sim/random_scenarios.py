@@ -42,8 +42,10 @@ from .scenario import DT, Scenario
 from .traffic import IDMParams
 
 _CANDIDATES = 256   # candidates drawn and checked per round
+_STATIC = dict(static=True)   # a field that fixes the sampler's program (a shape, or the driver's braking)
 
 
+@jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class TrafficSettings:
     """How random scenarios are drawn (ranges are (low, high), uniform).
@@ -64,13 +66,16 @@ class TrafficSettings:
     brake_decel      sudden braking deceleration (m/s^2); brake_duration (s);
     event_window     when braking and speed changes happen (s).
     v_des_new        the desired speed after a speed change (m/s).
+
+    A pytree: n_svs, duration and ev_brake are static (they fix the sampler's compiled
+    program); the rates and ranges are its inputs, so changing them compiles nothing new.
     """
 
-    n_svs: int = 12
-    duration: float = 20.0
+    n_svs: int = dataclasses.field(default=12, metadata=_STATIC)
+    duration: float = dataclasses.field(default=20.0, metadata=_STATIC)
     ev_speed: tuple = (10.0, 15.0)
     ev_gap: tuple = (5.0, 25.0)
-    ev_brake: float = 6.0
+    ev_brake: float = dataclasses.field(default=6.0, metadata=_STATIC)
     sv_speed: tuple = (6.0, 12.0)
     v_des_spread: float = 1.5
     gap_factor: tuple = (1.0, 1.5)
@@ -91,10 +96,6 @@ SETTINGS = {
 }
 
 
-def _uniform(key, shape, bounds):
-    return jax.random.uniform(key, shape, minval=bounds[0], maxval=bounds[1])
-
-
 def equilibrium_gap(v, v_des, v_leader, p: IDMParams = IDMParams()):
     """The bumper gap (m) at which the IDM acceleration of a vehicle at speed v (desired
     v_des) behind one at v_leader is zero, s*(v, v - v_leader) / sqrt(1 - (v / v_des)^delta),
@@ -104,44 +105,67 @@ def equilibrium_gap(v, v_des, v_leader, p: IDMParams = IDMParams()):
     return s_star / jnp.sqrt(jnp.maximum(free, 1.0 / 9.0))
 
 
+# The draws of one candidate, by index into jax.random.split(its key, 20). Each jax.random
+# call compiles a threefry program of its own (about 0.5 s on the CPU), so the draws of one
+# shape are made by one vmapped call: the same values as a call per key, a quarter of the
+# compile time.
+_EV_LANE, _LANE, _EV_SPEED, _EV_GAP, _REAR_START = 0, 1, 4, 6, 7
+_PER_SV = dict(vx=2, v_des=3, gap=5, brake=8, speed_change=9, lane_change=10, cut_in=11,
+               brake_time=12, brake_duration=13, brake_decel=14, speed_change_time=15, v_des_new=16)
+
+
+def _uniforms(keys, shape):
+    """jax.random.uniform(key, shape) for each key of keys (k,): (k, *shape)."""
+    return jax.vmap(lambda key: jax.random.uniform(key, shape))(keys)
+
+
+def _scaled(u, bounds):
+    """u in [0, 1) mapped to [low, high), as jax.random.uniform maps its draws."""
+    low, high = bounds
+    return jnp.maximum(low, u * (high - low) + low)
+
+
 def _sample(key, s: TrafficSettings) -> Scenario:
     """One random candidate scenario (traced: built from tracers, it is not validated here)."""
     n, lanes = s.n_svs, jnp.asarray(LANES)
-    k = iter(jax.random.split(key, 20))   # more than enough draws
-    ev_lane = jax.random.randint(next(k), (), 0, lanes.size)
-    lane = jax.random.randint(next(k), (n,), 0, lanes.size)
-    vx = _uniform(next(k), (n,), s.sv_speed)
-    v_des = vx + _uniform(next(k), (n,), (0.0, s.v_des_spread))
-    ev_speed = _uniform(next(k), (), s.ev_speed)
+    keys = jax.random.split(key, 20)
+    per_sv = dict(zip(_PER_SV, _uniforms(keys[jnp.array(list(_PER_SV.values()))], (n,))))
+    u_ev_speed, u_ev_gap = _uniforms(keys[jnp.array([_EV_SPEED, _EV_GAP])], ())
+    ev_lane = jax.random.randint(keys[_EV_LANE], (), 0, lanes.size)
+    lane = jax.random.randint(keys[_LANE], (n,), 0, lanes.size)
+    vx = _scaled(per_sv["vx"], s.sv_speed)
+    v_des = vx + _scaled(per_sv["v_des"], (0.0, s.v_des_spread))
+    ev_speed = _scaled(u_ev_speed, s.ev_speed)
     # a lane's SVs queue in index order, each behind the next one of its lane (its leader)
     same = lane[:, None] == lane[None, :]
     later = jnp.arange(n)[None, :] > jnp.arange(n)[:, None]
     ahead = same & later
     first = ahead & (jnp.cumsum(ahead, axis=1) == 1)                  # the next SV of its lane
     v_leader = jnp.where(jnp.any(ahead, axis=1), jnp.sum(jnp.where(first, vx[None, :], 0.0), axis=1), vx)
-    gap = equilibrium_gap(vx, v_des, v_leader) * _uniform(next(k), (n,), s.gap_factor)
+    gap = equilibrium_gap(vx, v_des, v_leader) * _scaled(per_sv["gap"], s.gap_factor)
     step = LENGTH + gap                                              # centre-to-centre spacing
     # queue starts: ahead of the EV in its lane (beyond its RSS distance to the first SV),
     # behind it in the others
     mine = lane == ev_lane
     first_speed = jnp.sum(jnp.where(mine & (jnp.cumsum(mine) == 1), vx, 0.0))   # 0 if none
     rss = rss_distance(ev_speed, first_speed, ResponsibilityParams(braking=s.ev_brake))
-    ev_start = LENGTH + _uniform(next(k), (), s.ev_gap) + jnp.where(jnp.any(mine), rss, 0.0)
+    ev_start = LENGTH + _scaled(u_ev_gap, s.ev_gap) + jnp.where(jnp.any(mine), rss, 0.0)
     start = jnp.where(jnp.arange(lanes.size) == ev_lane, ev_start,
-                      _uniform(next(k), (lanes.size,), s.rear_start))
+                      jax.random.uniform(keys[_REAR_START], (lanes.size,), minval=s.rear_start[0],
+                                         maxval=s.rear_start[1]))
     in_lane = lane[:, None] == jnp.arange(lanes.size)               # (n, lanes)
     before = jnp.cumsum(jnp.where(in_lane, step[:, None], 0.0), axis=0) - jnp.where(in_lane, step[:, None], 0.0)
     ox = start[lane] + jnp.sum(jnp.where(in_lane, before, 0.0), axis=1)
     svs = jnp.stack([ox, lanes[lane], vx, jnp.zeros(n)], axis=1)
     ego = jnp.array([0.0, 0.0, 0.0, 0.0, 0.0]).at[1].set(lanes[ev_lane]).at[3].set(ev_speed)
-    has = {mode: jax.random.bernoulli(next(k), getattr(s, mode), (n,))
-           for mode in ("brake", "speed_change", "lane_change", "cut_in")}
+    has = {mode: per_sv[mode] < getattr(s, mode) for mode in ("brake", "speed_change", "lane_change", "cut_in")}
     behaviour = Behaviour(
-        brake_time=jnp.where(has["brake"], _uniform(next(k), (n,), s.event_window), jnp.inf),
-        brake_duration=_uniform(next(k), (n,), s.brake_duration),
-        brake_decel=_uniform(next(k), (n,), s.brake_decel),
-        speed_change_time=jnp.where(has["speed_change"], _uniform(next(k), (n,), s.event_window), jnp.inf),
-        v_des_new=_uniform(next(k), (n,), s.v_des_new),
+        brake_time=jnp.where(has["brake"], _scaled(per_sv["brake_time"], s.event_window), jnp.inf),
+        brake_duration=_scaled(per_sv["brake_duration"], s.brake_duration),
+        brake_decel=_scaled(per_sv["brake_decel"], s.brake_decel),
+        speed_change_time=jnp.where(has["speed_change"], _scaled(per_sv["speed_change_time"], s.event_window),
+                                    jnp.inf),
+        v_des_new=_scaled(per_sv["v_des_new"], s.v_des_new),
         lane_changes=has["lane_change"], cut_in=has["cut_in"])
     return Scenario(ego, svs, v_des, s.duration, DT, behaviour)
 
@@ -160,8 +184,10 @@ def _indexed_keys(key, first):
     return jax.vmap(lambda i: jax.random.fold_in(key, i))(first + jnp.arange(_CANDIDATES))
 
 
+# the settings are a pytree: one program per shape (n_svs, duration) and ev_brake, whatever the
+# rates and ranges
 _candidates = jit(jax.vmap(lambda key, s: (lambda c: (c, avoidable(c, s.ev_brake)))(_sample(key, s)),
-                               in_axes=(0, None)), static_argnums=1)
+                           in_axes=(0, None)))
 
 
 class Sampled(NamedTuple):

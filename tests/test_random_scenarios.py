@@ -6,9 +6,11 @@ import jax
 import numpy as np
 import pytest
 
+from jaxpto.compile import jit
 from sim.behaviour import LANES, Behaviour
 from jaxpto.geometry import LENGTH
-from sim.random_scenarios import SETTINGS, TrafficSettings, avoidable, random_scenarios, sample, scenario_at
+from sim.random_scenarios import (SETTINGS, TrafficSettings, _candidates, _scaled, _uniforms, avoidable, random_scenarios,
+                                  sample, scenario_at)
 from sim.scenario import Scenario
 
 
@@ -43,6 +45,34 @@ def test_mode_rates(mixed):
         assert abs(share - rate) < 4 * np.sqrt(rate * (1 - rate) / n)
     times = np.asarray(b.brake_time)[np.isfinite(np.asarray(b.brake_time))]
     assert times.min() >= s.event_window[0] and times.max() <= s.event_window[1]
+
+
+def test_grouped_draws_are_jax_randoms_own():
+    """In a compiled program (as the sampler's), one vmapped draw per shape gives, bitwise,
+    jax.random.uniform of each key, and the mapping to a range is uniform's own (random
+    ranges, including negative ones; a range is an input, as the settings are)."""
+    rng = np.random.default_rng(0)
+    keys = jax.random.split(jax.random.key(9), 12)
+    for shape in ((), (12,), (0,)):
+        grouped = jit(_uniforms, static_argnums=1)(keys, shape)
+        for i, key in enumerate(keys):
+            np.testing.assert_array_equal(grouped[i], jit(jax.random.uniform, static_argnums=1)(key, shape))
+    ours = jit(lambda keys, bounds: _scaled(_uniforms(keys, (12,)), bounds))
+    theirs = jit(lambda keys, bounds: jax.vmap(lambda k: jax.random.uniform(k, (12,), minval=bounds[0],
+                                                                             maxval=bounds[1]))(keys))
+    for low, width in rng.uniform(-50.0, 50.0, (20, 2)):
+        bounds = (float(low), float(low + abs(width)))
+        np.testing.assert_array_equal(ours(keys, bounds), theirs(keys, bounds))
+
+
+def test_rates_and_ranges_do_not_compile_a_new_sampler():
+    # the settings are the program's inputs: only n_svs, duration and ev_brake fix it
+    settings = dataclasses.replace(SETTINGS["mixed"], duration=1.0, n_svs=2)
+    first = sample(jax.random.key(0), 2, settings)
+    compiled = _candidates._cache_size()
+    other = sample(jax.random.key(0), 2, dataclasses.replace(settings, cut_in=0.9, sv_speed=(3.0, 4.0)))
+    assert _candidates._cache_size() == compiled
+    assert float(np.max(np.asarray(other.scenarios.svs[..., 2]))) < 4.0 < float(np.max(np.asarray(first.scenarios.svs[..., 2])))
 
 
 def test_idm_setting_has_every_mode_off():
