@@ -64,11 +64,12 @@ def best_start(result: sqp.SQPResult):
 
 
 @partial(jit, static_argnames=("cfg", "opts"))
-def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts, valid=None):
+def _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, opts, valid=None, values=None):
     params = ocp_params(x0, svs, y_goal, v_ref, cfg, valid)
     if xs is None:
         xs, us = initial_guesses(x0, params.y_goal, params.v_ref, cfg)
-    result = jax.vmap(implicit.solve, in_axes=(None, 0, 0, None, None))(params, xs, us, cfg, opts)
+    solve = lambda x, u: implicit.solve(params, x, u, cfg, opts, values=values)
+    result = jax.vmap(solve)(xs, us)
     return result, best_start(result)
 
 
@@ -88,14 +89,19 @@ def solve_ocp_fn(x0, svs, y_goal, v_ref, init, cfg: PlannerConfig, options: Solv
 
 @in_float64
 def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, init=None,
-              options: SolverOptions | None = None, valid=None) -> OCPSolution:
+              options: SolverOptions | None = None, valid=None, values=None) -> OCPSolution:
     """Solve one candidate's OCP to convergence.
 
     x0 (5,) initial EV state; svs (n, 4) SVs [ox, oy, vx, vy] (the nearest
     cfg.n_perceived are used); y_goal lateral goal (m); v_ref speed reference (m/s,
     default cfg.v_goal); init: optional (xs (N+1, 5), us (N, 2)) initial guess, else the
     multi-start family; options: SolverOptions (default: full convergence); valid: optional
-    (n,) bool marking the real rows of svs (pad svs to a fixed n to avoid recompiling).
+    (n,) bool marking the real rows of svs (pad svs to a fixed n to avoid recompiling);
+    values: optional {name: number} of `PlannerConfig` fields in `jaxpto.config.TUNABLE`
+    that replace cfg's, as inputs of the compiled program (not part of its static config):
+    a sweep over them, e.g. values={"safety_lambda": lam} for several lam, compiles once,
+    where cfg.replace(safety_lambda=lam) compiles once per value. The solution is that of
+    cfg.replace(**values) up to round-off.
     """
     cfg = PlannerConfig() if cfg is None else cfg
     options = SolverOptions() if options is None else options
@@ -103,12 +109,16 @@ def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, ini
         raise ValueError(f"cfg must be a PlannerConfig, got {type(cfg).__name__}")
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be a SolverOptions, got {type(options).__name__}")
+    values = {} if values is None else dict(values)
+    cfg.with_values(values)                              # the names: tunable fields only
+    values = {name: as_scalar(value, f"values[{name!r}]") for name, value in values.items()}
+    changed = cfg.replace(**values)                      # the numbers: validated as a config's
     N = cfg.horizon
     x0 = as_array(x0, (NX,), "x0")
     svs = as_array(svs, (None, 4), "svs")
     y_goal = as_scalar(y_goal, "y_goal")
-    v_ref = cfg.v_goal if v_ref is None else as_scalar(v_ref, "v_ref")
-    candidate_sets.resolve([(y_goal, v_ref)], cfg)       # the goal on the road, v_ref within bounds
+    v_ref = changed.v_goal if v_ref is None else as_scalar(v_ref, "v_ref")
+    candidate_sets.resolve([(y_goal, v_ref)], changed)   # the goal on the road, v_ref within bounds
     if valid is not None:
         valid = np.asarray(valid, bool)
         if valid.shape != (svs.shape[0],):
@@ -119,7 +129,7 @@ def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, ini
             raise ValueError("init must be a pair (xs (N+1, 5), us (N, 2))")
         xs = as_array(init[0], (N + 1, NX), "init[0] (xs)")[None]
         us = as_array(init[1], (N, NU), "init[1] (us)")[None]
-    result, best = _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, options, valid)
+    result, best = _solve_starts(x0, svs, y_goal, v_ref, xs, us, cfg, options, valid, values or None)
     result, b = jax.device_get((result, best))
     return OCPSolution(
         x=result.x[b], u=result.u[b], cost=float(result.cost[b]),

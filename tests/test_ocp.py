@@ -15,6 +15,9 @@ import numpy as np
 import pytest
 
 import jaxpto
+from jaxpto.costs import barrier
+from jaxpto.model import predict_svs
+from jaxpto.ocp import _solve_starts
 from ocp_problems import initial_guesses, problems
 from reference_ipopt import IpoptOCP, default_params, max_violation
 
@@ -121,3 +124,33 @@ def test_the_sqp_reaches_the_same_optimum_with_either_qp_solver():
     assert active.status == interior.status == "converged"
     assert abs(active.cost - interior.cost) <= 1e-8 * abs(interior.cost)
     np.testing.assert_allclose(active.x, interior.x, atol=1e-5)
+
+
+def test_tunable_values_are_inputs_of_one_compiled_program():
+    """values={"safety_lambda": lam} solves the OCP of cfg.replace(safety_lambda=lam), and a
+    sweep over lam compiles one program (notebook 03's problem: it loads that program); bad
+    names and numbers are refused before anything is compiled."""
+    cfg = jaxpto.PlannerConfig.reproduction()
+    x0 = np.array([40.0, -6.0, 0.0, 15.0, 0.0])
+    svs = np.array([[65.0, -6.0, 8.0, 0.0], [45.0, -2.0, 9.0, 0.0], [30.0, -10.0, 9.5, 0.0]])
+    swept = {lam: jaxpto.solve_ocp(x0, svs, -6.0, cfg, v_ref=15.0, values={"safety_lambda": lam}) for lam in (5.0,)}
+    compiled = _solve_starts._cache_size()
+    swept.update({lam: jaxpto.solve_ocp(x0, svs, -6.0, cfg, v_ref=15.0, values={"safety_lambda": lam})
+                  for lam in (5e4, 5e5)})
+    assert _solve_starts._cache_size() == compiled
+    fixed = jaxpto.solve_ocp(x0, svs, -6.0, cfg.replace(safety_lambda=5.0), v_ref=15.0)
+    assert swept[5.0].status == fixed.status == "converged"
+    assert swept[5.0].cost == pytest.approx(fixed.cost, rel=1e-9)
+    np.testing.assert_allclose(swept[5.0].x, fixed.x, atol=1e-6)
+    # a larger weight keeps the plan further from the SVs (the smallest barrier value h over
+    # the horizon grows): the values do take effect
+    prediction = predict_svs(jnp.asarray(svs), cfg.horizon, cfg.dt)
+    min_h = {lam: float(jnp.min(barrier(jnp.asarray(s.x)[:, None, :], prediction, cfg.ellipse)))
+             for lam, s in swept.items()}
+    assert min_h[5.0] < min_h[5e4] < min_h[5e5], min_h
+    with pytest.raises(ValueError, match="not tunable"):
+        jaxpto.solve_ocp(x0, svs, -6.0, cfg, values={"horizon": 40})
+    with pytest.raises(ValueError, match="safety_lambda"):
+        jaxpto.solve_ocp(x0, svs, -6.0, cfg, values={"safety_lambda": -1.0})
+    with pytest.raises(ValueError, match="safety_lambda"):
+        jaxpto.solve_ocp(x0, svs, -6.0, cfg, values={"safety_lambda": float("nan")})
