@@ -1,4 +1,5 @@
-"""How jaxpto's programs are compiled: `jit` is `jax.jit` with the XLA options they run best with.
+"""How jaxpto's programs are compiled: `jit` is `jax.jit` with the XLA options they run best with;
+`use_persistent_cache` keeps them on disk for the next process (the command-line tools use it).
 
 Every program that jaxpto and sim compile goes through `jit`. The options are fields of
 XLA's DebugOptions, which every backend accepts and only the CPU backend reads:
@@ -17,6 +18,9 @@ XLA's DebugOptions, which every backend accepts and only the CPU backend reads:
 
 from __future__ import annotations
 
+import os
+from collections.abc import Mapping
+
 import jax
 
 COMPILER_OPTIONS = {
@@ -28,3 +32,29 @@ COMPILER_OPTIONS = {
 def jit(fun, **kwargs):
     """`jax.jit(fun, **kwargs)` compiled with `COMPILER_OPTIONS`."""
     return jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
+
+
+def cache_directory(environ: Mapping[str, str], configured: str | None) -> str | None:
+    """Where `use_persistent_cache` keeps compiled programs: the directory JAX is already
+    configured with (jax_compilation_cache_dir, e.g. from JAX_COMPILATION_CACHE_DIR); else
+    JAXPTO_CACHE_DIR, where "off" (or "") means no cache; else $XDG_CACHE_HOME/jaxpto/xla,
+    ~/.cache/jaxpto/xla without it. None: no cache."""
+    if configured:
+        return configured
+    own = environ.get("JAXPTO_CACHE_DIR")
+    if own is not None:
+        return None if own.strip().lower() in ("", "off") else own
+    base = environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "jaxpto", "xla")
+
+
+def use_persistent_cache() -> str | None:
+    """Let JAX keep the programs this process compiles on disk (`cache_directory`), so that a
+    later process loads them instead of compiling them again (programs that compile in under
+    a second are not kept: JAX's jax_persistent_cache_min_compile_time_secs). Changes JAX's
+    configuration for the process: for entry points (`python -m sim`), not on import.
+    Returns the directory, or None for no cache."""
+    directory = cache_directory(os.environ, jax.config.jax_compilation_cache_dir)
+    if directory is not None:
+        jax.config.update("jax_compilation_cache_dir", directory)
+    return directory

@@ -14,6 +14,7 @@ import time
 
 import jax
 
+from jaxpto.compile import use_persistent_cache
 from jaxpto.planner import PlannerPolicy
 
 from .cli_options import add_planner_options, check_config_overrides, describe_overrides, planner_config, runs
@@ -55,6 +56,7 @@ def load_scenario(args) -> Scenario:
 
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
+    use_persistent_cache()      # a later run loads the compiled programs (JAXPTO_CACHE_DIR=off: none)
     if argv[:1] == ["batch"]:
         from .batch_cli import main as batch_main
         return batch_main(argv[1:])
