@@ -57,10 +57,16 @@ def ocp_params(x0, svs, y_goal, v_ref, cfg: PlannerConfig, valid=None) -> OCPPar
 
 
 def best_start(result: sqp.SQPResult):
-    """Index of the lowest-cost converged start; else lowest-cost non-failed; else 0."""
+    """Index of the start `solve_ocp` returns: the lowest-cost converged one; else, of the
+    stationary ones that violate a constraint (infeasible: a local minimum of the exact
+    penalty, whose violation no step reduces), the one of least violation; else the
+    lowest-cost non-failed one; else 0. (The costs J of points that violate the constraints
+    by different amounts do not compare.)"""
     converged = jnp.where(result.status == sqp.CONVERGED, result.cost, jnp.inf)
+    infeasible = jnp.where(result.status == sqp.INFEASIBLE, result.feasibility, jnp.inf)
     usable = jnp.where(result.status != sqp.FAILED, result.cost, jnp.inf)
-    return jnp.where(jnp.isfinite(jnp.min(converged)), jnp.argmin(converged), jnp.argmin(usable))
+    return jnp.select([jnp.isfinite(jnp.min(converged)), jnp.isfinite(jnp.min(infeasible))],
+                      [jnp.argmin(converged), jnp.argmin(infeasible)], jnp.argmin(usable))
 
 
 @partial(jit, static_argnames=("cfg", "opts"))

@@ -214,6 +214,24 @@ def test_safe_ocp_is_as_good_as_ipopts_best_start(comparison):
         assert row["ours"].cost <= 1.01 * row["best"]["cost"], row["name"]
 
 
+def test_a_start_inside_the_gap_returns_the_least_violation():
+    """The EV at 15 m/s starts 20 m (centres) behind a leader at 8 m/s, inside its braking
+    gap, heading for the left lane beside a faster SV: no plan keeps the separation, no
+    start converges. solve_ocp returns a stationary start (status infeasible) of least
+    violation among the stationary ones, not an unconverged start whose cost J is lower only
+    because it violates more (the README's first example, before it was moved out of the gap)."""
+    x0, svs = np.array([0.0, -6.0, 0.0, 15.0, 0.0]), np.array([[20.0, -6.0, 8.0, 0.0], [10.0, -2.0, 10.0, 0.0],
+                                                             [-60.0, -10.0, 10.0, 0.0]])
+    valid = np.ones(3, bool)
+    sol = jaxpto.solve_ocp(x0, svs, -2.0, CFG, v_ref=15.0, valid=valid)
+    starts, _ = jaxpto.ocp._solve_starts(x0, svs, -2.0, 15.0, None, None, CFG, jaxpto.SolverOptions(), valid, None)
+    status, violation = np.asarray(starts.status), np.asarray(starts.separation)
+    assert not np.any(status == sqp.CONVERGED) and np.any(status == sqp.INFEASIBLE)
+    assert sol.status == "infeasible" and sol.stationarity <= jaxpto.SolverOptions().tol_stat
+    assert sol.separation == pytest.approx(violation[status == sqp.INFEASIBLE].min(), rel=1e-12)
+    assert sol.separation < violation[status == sqp.MAX_ITER].min()
+
+
 def test_separation_binds(comparison):
     """The constraints matter: without them (the paper's formulation) the leader is followed
     closer than its braking gap."""
