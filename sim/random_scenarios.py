@@ -107,8 +107,8 @@ def equilibrium_gap(v, v_des, v_leader, p: IDMParams = IDMParams()):
 
 # The draws of one candidate, by index into jax.random.split(its key, 20). Each jax.random
 # call compiles a threefry program of its own (about 0.5 s on the CPU), so the draws of one
-# shape are made by one vmapped call: the same values as a call per key, a quarter of the
-# compile time.
+# shape are made by one vmapped call: the same values as a call per key, and the sampler's
+# program compiles in half the time (4.3-4.7 s against 9.6-10.7 s for 18 calls, 2026-12-24).
 _EV_LANE, _LANE, _EV_SPEED, _EV_GAP, _REAR_START = 0, 1, 4, 6, 7
 _PER_SV = dict(vx=2, v_des=3, gap=5, brake=8, speed_change=9, lane_change=10, cut_in=11,
                brake_time=12, brake_duration=13, brake_decel=14, speed_change_time=15, v_des_new=16)
