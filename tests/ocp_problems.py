@@ -17,14 +17,14 @@ start their own solves or IPOPT from it.
 
 from __future__ import annotations
 
-import jax
 import numpy as np
 
+from jaxpto.compile import jit
 from jaxpto.guesses import initial_guesses as _initial_guesses
 
 # jaxpto's multi-start family (xs (G, N+1, 5), us (G, N, 2)) of one problem, compiled once per
 # config: called outside jit, its three scans are traced and compiled again at every call
-initial_guesses = jax.jit(_initial_guesses, static_argnums=3)
+initial_guesses = jit(_initial_guesses, static_argnums=3)
 
 LENGTH, WIDTH = 5.6, 2.0
 OFF = [0.0, 0.0, 0.0, 0.0]  # filler row for masked-out SVs

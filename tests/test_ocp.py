@@ -133,10 +133,10 @@ def test_tunable_values_are_inputs_of_one_compiled_program():
     cfg = jaxpto.PlannerConfig.reproduction()
     x0 = np.array([40.0, -6.0, 0.0, 15.0, 0.0])
     svs = np.array([[65.0, -6.0, 8.0, 0.0], [45.0, -2.0, 9.0, 0.0], [30.0, -10.0, 9.5, 0.0]])
-    swept = {lam: jaxpto.solve_ocp(x0, svs, -6.0, cfg, v_ref=15.0, values={"safety_lambda": lam}) for lam in (5.0,)}
+    solve_at = lambda lam: jaxpto.solve_ocp(x0, svs, -6.0, cfg, v_ref=15.0, values={"safety_lambda": lam})
+    swept = {5.0: solve_at(5.0)}
     compiled = _solve_starts._cache_size()
-    swept.update({lam: jaxpto.solve_ocp(x0, svs, -6.0, cfg, v_ref=15.0, values={"safety_lambda": lam})
-                  for lam in (5e4, 5e5)})
+    swept.update({lam: solve_at(lam) for lam in (5e4, 5e5)})
     assert _solve_starts._cache_size() == compiled
     fixed = jaxpto.solve_ocp(x0, svs, -6.0, cfg.replace(safety_lambda=5.0), v_ref=15.0)
     assert swept[5.0].status == fixed.status == "converged"
