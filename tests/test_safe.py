@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import jaxpto
@@ -168,6 +168,7 @@ def test_the_augmented_lagrangians_margin_tightens_the_constraints(comparison):
 
 @settings(max_examples=40, deadline=None)
 @given(st.lists(st.tuples(st.floats(-2, 2), st.floats(0, 1)), min_size=1, max_size=6), st.sampled_from([1e6, 1e8, 1e9]))
+@example(pairs=[(1e-10, 0.625)], weight=1e8)       # found by hypothesis: the squares' form cancelled
 def test_augmented_term_is_the_minimum_over_a_slack(pairs, weight):
     """The PHR term is, per constraint g >= 0 with multiplier lam, the minimum over a slack
     s >= 0 of -lam (g - s) + weight / 2 (g - s)^2 (Rockafellar's form): here by a dense
