@@ -6,12 +6,13 @@ with lambda = 5e5. This sweep asks whether any point nearby does better: from th
 reproduction preset (the paper's formulation, lambda = 5e5) it changes one or two of the
 fields that tuning may move (the safety term's weight, ellipse, reach and discount; the
 speed, lateral and acceleration weights; the acceleration bounds) by a large step each, and
-runs each config on the same scenarios (default: 100 `idm` ones of seed 7, which neither
+then the one structural choice it cannot move, the number of perceived SVs (`n_perceived`, an
+integer: 3 in the paper), with and without those steps. It runs each config on the same scenarios (default: 100 `idm` ones of seed 7, which neither
 `tune`'s training batch, seed 0, nor its held-out batch, seed 1000, contains). It prints the
 collision rates with 95 % Wilson intervals, the metric distributions, and the time of each
 row (compile separately).
 
-    python benchmarks/paper_formulation_sweep.py --n 100
+    python benchmarks/paper_formulation_sweep.py --n 100 [--rows LABEL ...]
 """
 
 from __future__ import annotations
@@ -44,6 +45,15 @@ SWEEP = {   # label -> overrides of PlannerConfig.reproduction()
     "r_a 2e3": dict(r_a=2e3),
     "a_max 1": dict(a_max=1.0),
     "a_min -4": dict(a_min=-4.0),
+    # not a parameter that gradients reach: the perception's count (an integer), from 3 to 6,
+    # alone and with the weights and ellipse moved as above
+    "n_perceived 6": dict(n_perceived=6),
+    "n_perceived 6, a 5.6": dict(n_perceived=6, ell_a=5.6),
+    "n_perceived 6, a 7.92": dict(n_perceived=6, ell_a=CONTACT_ZONE["ell_a"]),
+    "n_perceived 6, contact zone": dict(CONTACT_ZONE, n_perceived=6),
+    "n_perceived 6, a 7.92, b 2.38, lambda 9.6e5 (tune's best)": dict(n_perceived=6, ell_a=CONTACT_ZONE["ell_a"],
+                                                                       ell_b=2.38, safety_lambda=9.6e5),
+    "n_perceived 9": dict(n_perceived=9),
 }
 
 
@@ -53,11 +63,17 @@ def main() -> None:
     parser.add_argument("--n", type=int, default=100, help="scenarios")
     parser.add_argument("--behaviour", default="idm")
     parser.add_argument("--seed", type=int, default=7)
+    parser.add_argument("--rows", nargs="+", metavar="LABEL", help="run only these rows (default: all)")
     args = parser.parse_args()
+    unknown = sorted(set(args.rows or ()) - set(SWEEP))
+    if unknown:
+        parser.error(f"unknown --rows {unknown}; choose from {list(SWEEP)}")
 
     scenarios = sim.random_scenarios(jax.random.key(args.seed), args.n, sim.SETTINGS[args.behaviour])
     summaries = {}
     for label, overrides in SWEEP.items():
+        if args.rows and label not in args.rows:
+            continue
         cfg = jaxpto.PlannerConfig.reproduction().replace(**overrides)
         batch = sim.run_batch(scenarios, jaxpto.Planner(cfg, args.planner), progress=False)
         summaries[(f"{args.planner} {label}", args.behaviour)] = summarise(batch.metrics)

@@ -74,10 +74,10 @@ def add_config_overrides(parser: argparse.ArgumentParser) -> None:
                              "n_perceived=6 (a tuple's values comma-separated: lanes=-10,-6,-2)")
 
 
-def check_config_overrides(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """parser.error, with PlannerConfig's reason, unless every --preset changed by --set is a
-    valid PlannerConfig."""
-    for preset in args.preset:
+def check_config_overrides(parser: argparse.ArgumentParser, args: argparse.Namespace, presets=None) -> None:
+    """parser.error, with PlannerConfig's reason, unless every preset changed by --set is a
+    valid PlannerConfig. presets: their names (default: args.preset, those of --preset)."""
+    for preset in dict.fromkeys(args.preset if presets is None else presets):
         try:
             planner_config(preset, args.overrides)
         except ValueError as err:

@@ -2,6 +2,7 @@
 the result on held-out ones.
 
     python -m sim tune --planner pto3 --start paper --train 16 --test 200 --out results/tune
+    python -m sim tune --set n_perceived=6      # the start and the --compare presets changed
 
 Tuning (`sim.tune`) descends the closed-loop surrogate's loss on a training batch (short
 episodes, the softmin decision); the held-out report runs the tuned config, the starting one
@@ -23,7 +24,7 @@ from pathlib import Path
 import jax
 
 from .batch_cli import usable_cores
-from .cli_options import CONFIGS
+from .cli_options import CONFIGS, add_config_overrides, check_config_overrides, describe_overrides, planner_config
 
 HELD_OUT_SEED_OFFSET = 1000   # the held-out scenarios' seed: --seed + this (disjoint from training)
 
@@ -63,6 +64,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     default = LossWeights()
     parser.add_argument("--weights", type=float, nargs=3, default=list(default), metavar=("SPEED", "OVERLAP", "COMFORT"),
                         help=f"the loss's weights (default {' '.join(f'{w:g}' for w in default)})")
+    add_config_overrides(parser)
     parser.add_argument("--out", metavar="DIR", help="write tuning.json (history, held-out results) and tuning.png into DIR")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     args = parser.parse_args(argv)
@@ -74,8 +76,9 @@ def parse_args(argv=None) -> argparse.Namespace:
             parser.error(f"--{name.replace('_', '-')} must be > 0")
     if not args.temperature >= 0 or min(args.weights) < 0:
         parser.error("--temperature and --weights must be >= 0")
-    try:                       # before any scenario is drawn or program compiled
-        check_names(args.params, CONFIGS[args.start]())
+    check_config_overrides(parser, args, [args.start, *args.compare])   # before any scenario is drawn or program compiled
+    try:
+        check_names(args.params, planner_config(args.start, args.overrides))
     except ValueError as err:
         parser.error(str(err))
     return args
@@ -94,13 +97,14 @@ def main(argv=None) -> int:
     from .tune import tune
 
     begin = time.perf_counter()
-    start_cfg = CONFIGS[args.start]()
+    start_cfg = planner_config(args.start, args.overrides)
     policy = jaxpto.Planner(start_cfg, args.planner).policy()
     settings = SETTINGS[args.behaviour]
     train = random_scenarios(jax.random.key(args.seed), args.train,
                              dataclasses.replace(settings, duration=args.train_duration))
     print(f"jaxpto tune on {jax.devices()[0].platform.upper()} ({platform.processor() or platform.machine()}): "
-          f"{args.planner.upper()} from preset '{args.start}', {args.train} training scenarios of "
+          f"{args.planner.upper()} from preset '{args.start}'{describe_overrides(args.overrides)}, "
+          f"{args.train} training scenarios of "
           f"{args.train_duration:g} s ('{args.behaviour}', seed {args.seed}), {args.iterations} Adam iterations "
           f"on log {', '.join(args.params)}", flush=True)
 
@@ -120,7 +124,7 @@ def main(argv=None) -> int:
     held_out = random_scenarios(jax.random.key(args.seed + HELD_OUT_SEED_OFFSET), args.test, settings)
     configs = {"tuned": result.cfg, args.start: start_cfg}
     for preset in args.compare:
-        configs.setdefault(preset, CONFIGS[preset]())
+        configs.setdefault(preset, planner_config(preset, args.overrides))
     summaries, episodes, done = {}, {}, {}
     for name, cfg in configs.items():
         label = f"{args.planner} ({name})"
@@ -134,7 +138,8 @@ def main(argv=None) -> int:
         done[cfg] = name, summaries[(label, args.behaviour)], episodes[label]
         print(f"[{label.upper()}] held out: {args.test} episodes in {batch.wall_s:.1f} s "
               f"(compiled in {batch.compile_s:.1f} s)", flush=True)
-    print(f"\nHeld-out scenarios ('{args.behaviour}', seed {args.seed + HELD_OUT_SEED_OFFSET}), the true closed loop:")
+    print(f"\nHeld-out scenarios ('{args.behaviour}', seed {args.seed + HELD_OUT_SEED_OFFSET}), the true closed loop"
+          + (f", every preset with{describe_overrides(args.overrides)}:" if args.overrides else ":"))
     print(table(summaries))
     tuned = summaries[(f"{args.planner} (tuned)", args.behaviour)]
     for preset in args.compare:

@@ -13,6 +13,9 @@ import pytest
     (["--planner", "idm-mobil"], "invalid choice"),
     (["--params", "nope", "--train", "1", "--test", "1"], "cannot tune ['nope']"),
     (["--params", "v_min"], "['v_min'] must be positive in the starting config"),   # v_min = 0: no logarithm
+    (["--set", "n_perceived=-1"], "--set n_perceived=-1 on preset 'paper': n_perceived must be >= 0"),
+    (["--set", "nope=1"], "'nope=1' is not NAME=VALUE"),
+    (["--set", "safety_lambda=-5", "--params", "ell_a"], "safety_lambda"),     # on the start and --compare presets
 ])
 def test_bad_arguments_are_refused(args, message):
     """Refused by the parser (exit status 2), before any scenario is drawn or program compiled."""
