@@ -7,7 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import assume, given, settings
+from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from jaxpto.geometry import footprint_corners, footprints_overlap, sv_overlap_matrix, sv_overlaps
@@ -142,12 +142,16 @@ heading = st.floats(-0.4, 0.4, allow_nan=False)
 
 @settings(max_examples=300, deadline=None)
 @given(dx=coord, dy=st.floats(-4.0, 4.0), theta=heading)
+@example(dx=5.6, dy=0.0, theta=4.319041038082397e-14)   # a sliver of 2e-14 m^2: skipped as near-touching
 def test_matches_polygon_clipping(dx, dy, theta):
-    # independent: overlap <=> the EV polygon clipped to the SV box has positive area
+    # independent: overlap <=> the EV polygon clipped to the SV box has positive area.
+    # Near-touching configurations are skipped: those where the answer changes when the SV box
+    # shrinks or grows by 1 nm on every side (the two computations' round-off is far smaller).
     corners = np.asarray(footprint_corners(0.0, 0.0, theta))
-    area = intersection_area(corners, dx - 2.8, dx + 2.8, dy - 1.0, dy + 1.0)
-    assume(area > 1e-6 or area < 1e-12)          # skip near-touching configurations
-    assert bool(overlap_one(ev(theta=theta), sv(dx, dy))) is bool(area > 1e-6)
+    area = lambda grow: intersection_area(corners, dx - 2.8 - grow, dx + 2.8 + grow, dy - 1.0 - grow, dy + 1.0 + grow)
+    overlapping, apart = bool(area(-1e-9) > 0.0), bool(area(1e-9) == 0.0)
+    assume(overlapping or apart)
+    assert bool(overlap_one(ev(theta=theta), sv(dx, dy))) is overlapping
 
 
 @settings(max_examples=100, deadline=None)
