@@ -1,6 +1,6 @@
-"""--set NAME=VALUE of `python -m sim`, `python -m sim batch` and `python -m sim highway`
-(sim/cli_options.py): the presets' configs changed as asked, and a clear error for a name,
-a value or a combination that PlannerConfig does not accept."""
+"""--set NAME=VALUE of `python -m sim`, `python -m sim batch`, `python -m sim highway` and
+`python -m sim tune` (sim/cli_options.py): the presets' configs changed as asked, and a
+clear error for a name, a value or a combination that PlannerConfig does not accept."""
 
 from __future__ import annotations
 
@@ -11,8 +11,9 @@ from sim.__main__ import parse_args as run_args
 from sim.batch_cli import parse_args as batch_args
 from sim.cli_options import runs
 from sim.highway.cli import parse_args as highway_args
+from sim.tune_cli import parse_args as tune_args
 
-PARSERS = [run_args, batch_args, highway_args]
+PARSERS = [run_args, batch_args, highway_args, tune_args]
 
 
 def test_set_changes_every_preset_and_every_driver():
@@ -29,7 +30,7 @@ def test_set_changes_every_preset_and_every_driver():
     assert all(run.policy.cfg == jaxpto.PlannerConfig() for run in runs(batch_args(["--preset", "default"])))
 
 
-@pytest.mark.parametrize("parse", PARSERS, ids=["run", "batch", "highway"])
+@pytest.mark.parametrize("parse", PARSERS, ids=["run", "batch", "highway", "tune"])
 @pytest.mark.parametrize("item, message", [
     ("nope=1", "not NAME=VALUE with NAME a field of jaxpto.PlannerConfig"),
     ("rss_braking", "not NAME=VALUE"),

@@ -1,10 +1,13 @@
 """`python -m sim tune` refuses bad arguments with a message that names the problem (the
-tuning itself is exercised by tests/test_surrogate.py and notebooks/04_tuning.ipynb)."""
+tuning itself is exercised by tests/test_surrogate.py and notebooks/04_tuning.ipynb; its
+--set by tests/test_cli_options.py)."""
 
 import subprocess
 import sys
 
 import pytest
+
+from sim.tune_cli import parse_args
 
 
 @pytest.mark.parametrize("args, message", [
@@ -13,12 +16,17 @@ import pytest
     (["--planner", "idm-mobil"], "invalid choice"),
     (["--params", "nope", "--train", "1", "--test", "1"], "cannot tune ['nope']"),
     (["--params", "v_min"], "['v_min'] must be positive in the starting config"),   # v_min = 0: no logarithm
-    (["--set", "n_perceived=-1"], "--set n_perceived=-1 on preset 'paper': n_perceived must be >= 0"),
-    (["--set", "nope=1"], "'nope=1' is not NAME=VALUE"),
-    (["--set", "safety_lambda=-5", "--params", "ell_a"], "safety_lambda"),     # on the start and --compare presets
 ])
-def test_bad_arguments_are_refused(args, message):
+def test_bad_arguments_are_refused(args, message, capsys):
     """Refused by the parser (exit status 2), before any scenario is drawn or program compiled."""
-    run = subprocess.run([sys.executable, "-m", "sim", "tune", *args], capture_output=True, text=True, timeout=300)
+    with pytest.raises(SystemExit) as exit_:
+        parse_args(args)
+    assert exit_.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_the_command_line_reaches_the_parser():
+    run = subprocess.run([sys.executable, "-m", "sim", "tune", "--train", "0"], capture_output=True, text=True,
+                         timeout=300)
     assert run.returncode == 2, run.stdout + run.stderr
-    assert message in run.stderr
+    assert "--train must be >= 1" in run.stderr

@@ -12,6 +12,7 @@ from jaxpto.costs import (OCPParams, barrier, objective, quadratic_model, safety
                           safety_weights)
 from jaxpto.model import predict_svs
 from reference_ipopt import default_params, ocp_cost
+from property_examples import examples
 
 CFG = jaxpto.PlannerConfig.reproduction(horizon=20)
 
@@ -62,7 +63,7 @@ def test_objective_matches_independent_numpy_cost(seed):
     assert ours == pytest.approx(ref, rel=1e-12)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(st.integers(0, 10_000))
 def test_model_gradient_is_the_gradient_and_hessian_is_psd(seed):
     xs, us, svs, mask, y_goal, v_ref = _random_problem(seed)
@@ -102,7 +103,7 @@ def _safety_with_linearised_barrier(xs, xs_bar, params, cfg):
     return jnp.sum(safety_weights(cfg) * jnp.sum(per_sv, axis=-1))
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=examples(10), deadline=None)
 @given(st.integers(0, 10_000))
 def test_model_hessian_is_the_gauss_newton_hessian(seed):
     """Hx = exact Hessian of the quadratic terms + that of the safety term with linearised

@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 import jaxpto
 import sim
 from sim.drivers import IDMDriver, driver
+from property_examples import examples
 
 CFG = jaxpto.PlannerConfig()
 MOBIL, KEEP = IDMDriver(CFG, lane_changes=True), IDMDriver(CFG, lane_changes=False)
@@ -94,7 +95,7 @@ def test_no_second_change_before_the_cooldown(overtaking):
     assert float(overtaking.info.y_goal[-1]) == -2.0
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(st.floats(-10.5, -1.5), st.floats(-0.227, 0.227), st.floats(0.0, 24.0), st.floats(-1.0, 1.0),
        st.floats(-30.0, 30.0), st.floats(0.0, 15.0))
 def test_inputs_stay_within_the_ev_bounds(py, theta, v, omega, dx, v_sv):

@@ -11,6 +11,7 @@ from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
 from jaxpto.geometry import footprint_corners, footprints_overlap, sv_overlap_matrix, sv_overlaps
+from property_examples import examples
 
 overlap_one = jax.jit(lambda ego, sv: footprints_overlap(ego, sv[None])[0])
 
@@ -140,7 +141,7 @@ coord = st.floats(-9.0, 9.0, allow_nan=False)
 heading = st.floats(-0.4, 0.4, allow_nan=False)
 
 
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(dx=coord, dy=st.floats(-4.0, 4.0), theta=heading)
 @example(dx=5.6, dy=0.0, theta=4.319041038082397e-14)   # a sliver of 2e-14 m^2: skipped as near-touching
 def test_matches_polygon_clipping(dx, dy, theta):
@@ -154,7 +155,7 @@ def test_matches_polygon_clipping(dx, dy, theta):
     assert bool(overlap_one(ev(theta=theta), sv(dx, dy))) is overlapping
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(px=coord, py=coord, dx=coord, dy=coord, theta=heading)
 def test_symmetries(px, py, dx, dy, theta):
     base = bool(overlap_one(ev(px, py, theta), sv(px + dx, py + dy)))
@@ -167,7 +168,7 @@ def test_symmetries(px, py, dx, dy, theta):
     assert bool(overlap_one(ev(px, -py, -theta), sv(px + dx, -py - dy))) is base
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(dx=coord, dy=coord)
 def test_unrotated_is_symmetric_between_vehicles(dx, dy):
     # with theta = 0 both footprints are axis-aligned: swapping the roles changes nothing

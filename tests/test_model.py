@@ -8,6 +8,7 @@ from hypothesis import given, settings, strategies as st
 
 from jaxpto.model import predict_svs, rk4_step, rollout
 from reference_ipopt import default_params, rk4_step as reference_rk4
+from property_examples import examples
 
 DT = 0.1
 
@@ -39,7 +40,7 @@ def test_constant_yaw_acceleration_turns_the_heading_exactly():
                                rtol=0, atol=1e-14)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7))
 def test_rk4_step_matches_the_independent_reference(z):
     """Against the CasADi reference's numpy RK4 (tests/reference_ipopt.py, written from SPEC
@@ -50,7 +51,7 @@ def test_rk4_step_matches_the_independent_reference(z):
                                reference_rk4(cfg, z[:5], z[5:]), rtol=1e-13, atol=1e-13)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7))
 def test_jacobians_match_finite_differences(z):
     z = np.array(z) * np.array([5.0, 5.0, 0.2, 10.0, 1.0, 1.5, 2.0]) + np.array([0, -6, 0, 12, 0, 0, 0])

@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import jaxpto
+from property_examples import examples
 
 X = np.array([12.0, -6.0, 0.05, 14.0, 0.0])
 
@@ -22,7 +23,7 @@ def expected_perception(x, svs, valid, m):
     return rows, index >= 0, index
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(st.integers(0, 8), st.integers(0, 2 ** 31 - 1))
 def test_perceive_takes_the_nearest_valid_svs(n, seed):
     rng = np.random.default_rng(seed)

@@ -19,6 +19,7 @@ from jaxpto.perception import perceive_lanes
 from jaxpto.separation import separation
 from ocp_problems import initial_guesses, overlap
 from reference_ipopt import IpoptOCP, default_params, separation_g, separation_violation, smallest_separation
+from property_examples import examples
 
 CFG = jaxpto.PlannerConfig()
 AUGMENTED = jaxpto.SolverOptions(separation_method="augmented_lagrangian")
@@ -45,7 +46,7 @@ def lane_leaders_and_followers(x0, svs):
     return np.asarray(rows, np.float64).reshape(-1, 4), tuple(sides)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(st.lists(st.tuples(st.floats(-60, 60, allow_subnormal=False), st.sampled_from([-10.0, -8.0, -6.0, -2.0]), st.floats(0, 20)),
                 min_size=0, max_size=8), st.sampled_from([-10.0, -6.0, -4.1, -2.0]))
 def test_lane_perception_finds_each_lanes_leader_and_follower(rows, py):
@@ -57,7 +58,7 @@ def test_lane_perception_finds_each_lanes_leader_and_follower(rows, py):
     np.testing.assert_array_equal(side[mask], sides)
 
 
-@settings(max_examples=120, deadline=None)
+@settings(max_examples=examples(120), deadline=None)
 @given(st.floats(-12, 12), st.floats(-4, 4), st.floats(-0.25, 0.25), st.floats(0, 20), st.floats(0, 20),
        st.sampled_from([1, -1, 0]))
 def test_separation_is_the_documented_constraint_and_keeps_the_footprints_apart(dx, dy, theta, v_ev, v_sv, side):
@@ -166,7 +167,7 @@ def test_the_augmented_lagrangians_margin_tightens_the_constraints(comparison):
         assert margined.cost >= row["augmented"].cost * (1 - 1e-9), row["name"]
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(st.lists(st.tuples(st.floats(-2, 2), st.floats(0, 1)), min_size=1, max_size=6), st.sampled_from([1e6, 1e8, 1e9]))
 @example(pairs=[(1e-10, 0.625)], weight=1e8)       # found by hypothesis: the squares' form cancelled
 def test_augmented_term_is_the_minimum_over_a_slack(pairs, weight):
@@ -183,7 +184,7 @@ def test_augmented_term_is_the_minimum_over_a_slack(pairs, weight):
     assert ours <= brute + 1e-9 * (1.0 + abs(brute))    # the closed form is the exact minimum
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(st.integers(0, 2 ** 32 - 1), st.sampled_from([0.0, 0.01]))
 def test_augmented_qp_is_the_linearised_term_where_its_pieces_were_chosen(seed, margin):
     """The QP of the pieces active at a step dx (`sqp.augmented_pieces`) has, at dx, the

@@ -15,6 +15,7 @@ import sim
 from jaxpto.geometry import sv_overlaps
 from sim import traffic
 from sim.traffic import IDMParams
+from property_examples import examples
 
 P = IDMParams()
 # jitted once per shape: cheaper than running the functions op by op
@@ -187,7 +188,7 @@ def simulate_platoon(svs, v_des):
     return jnp.concatenate([svs[None], states])
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(speeds=st.lists(st.floats(0.0, 15.0), min_size=N_PLATOON, max_size=N_PLATOON),
        desired=st.lists(st.floats(2.0, 20.0), min_size=N_PLATOON, max_size=N_PLATOON),
        extra=st.lists(st.floats(0.0, 40.0), min_size=N_PLATOON - 1, max_size=N_PLATOON - 1))
