@@ -6,9 +6,11 @@ constraints imposed by the augmented Lagrangian (`SolverOptions(separation_metho
 --al-active-set-iter, SQP iterations --max-iter, on top of the planner's default options) on
 the first --n random scenarios of a committed `python -m sim batch` run of the default
 (--reference, its seed and traffic setting), and prints both statistics tables and the paired
-differences per episode. The default reproduces those committed runs' episodes bitwise
-(docs/safe_step_cost.md), so they stand for the rows on the same scenarios; their episodes per
-second were measured on another day.
+differences per episode. The default reproduced those committed runs' episodes bitwise
+(docs/safe_step_cost.md) until `jaxpto.jit` turned to XLA's classic emitters; since then it
+reproduces their contacts and fault, and their other metrics at round-off amplified by the
+closed loop (README, "Evaluation at scale"), so they stand for the rows on the same
+scenarios. Their episodes per second were measured on another day.
 Run:  python benchmarks/separation_mc.py --reference results/batch_pto6_mixed_1000.json [--n 200]
 """
 
