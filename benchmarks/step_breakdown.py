@@ -31,34 +31,33 @@ import jaxpto
 from jaxpto import active_set, interior_point, sqp
 from jaxpto.ocp import ocp_params
 from jaxpto.planner import PLANNER_OPTIONS
-from jaxpto.separation import separation_svs
 from plan_step import record_problems, time_planner
 from qp_convergence import record_first_qps
 
 jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceable internals (jaxpto.precision)
 
 
-def median_ms(fn, calls) -> float:
-    """Median wall time (ms) of fn(*args) over the argument tuples, after one compiling call."""
+def median_ms(fn, calls) -> tuple[float, list]:
+    """Median wall time (ms) of fn(*args) over the argument tuples, after one compiling call,
+    and the outputs of those calls."""
     jax.block_until_ready(fn(*calls[0]))
-    times = []
+    times, outputs = [], []
     for args in calls:
         start = time.perf_counter()
-        jax.block_until_ready(fn(*args))
+        outputs.append(jax.block_until_ready(fn(*args)))
         times.append(time.perf_counter() - start)
-    return float(np.median(times)) * 1e3
+    return float(np.median(times)) * 1e3, outputs
 
 
 def at_warm_start(planner: jaxpto.Planner, piece):
     """A compiled function of (memory, x, svs): piece(xs, us, params) for every candidate at
-    its warm start, vmapped as the planner's candidates are."""
+    its warm start, vmapped as the planner's candidates are (params as `ocp_params` builds
+    them: in the safe formulation with the separation constraints' SVs)."""
     cfg, targets = planner.cfg, jnp.asarray(planner.targets)
 
     @jaxpto.jit
     def run(memory, x, svs):
         params = ocp_params(x, svs, targets[:, 0], targets[:, 1], cfg)
-        if cfg.safe:
-            params = params._replace(separation=separation_svs(x, svs, cfg))
 
         def one(y_goal, v_ref, xs, us):
             return piece(xs, us, params._replace(y_goal=y_goal, v_ref=v_ref))
@@ -77,8 +76,8 @@ def breakdown(planner: jaxpto.Planner, ego, svs) -> str:
         memories.append(memory)
         _, memory = planner.step(memory, x, s)
     calls = [(m, jnp.asarray(x), jnp.asarray(s)) for m, x, s in zip(memories, ego, svs)]
-    linearise = median_ms(at_warm_start(planner, lambda xs, us, p: sqp.linearise(xs, us, p, cfg, opts, bd)), calls)
-    merit = median_ms(at_warm_start(planner, lambda xs, us, p: sqp.merit_terms(xs, us, p, cfg, bd, opts)), calls)
+    linearise, _ = median_ms(at_warm_start(planner, lambda xs, us, p: sqp.linearise(xs, us, p, cfg, opts, bd)), calls)
+    merit, _ = median_ms(at_warm_start(planner, lambda xs, us, p: sqp.merit_terms(xs, us, p, cfg, bd, opts)), calls)
 
     qps, warm = record_first_qps(planner, ego, svs)
     step_k = lambda tree, k: jax.tree.map(lambda a: a[k], tree)
@@ -86,13 +85,12 @@ def breakdown(planner: jaxpto.Planner, ego, svs) -> str:
     active = jaxpto.jit(jax.vmap(lambda q, y: active_set.solve(q, y, opts.qp_active_set_iter, opts.qp_tol)))
     interior = jaxpto.jit(jax.vmap(lambda q: interior_point.solve(q, opts.qp_max_iter, opts.qp_tol)))
     interior_one = jaxpto.jit(lambda q: interior_point.solve(q, opts.qp_max_iter, opts.qp_tol))
-    t_active = median_ms(active, [(step_k(qps, k), step_k(warm, k)) for k in steps])
-    solutions = [active(step_k(qps, k), step_k(warm, k)) for k in steps]
+    t_active, solutions = median_ms(active, [(step_k(qps, k), step_k(warm, k)) for k in steps])
     slowest = np.median([np.max(s.iterations) for s in solutions])
     all_converged = 100.0 * np.mean([bool(np.all(s.converged)) for s in solutions])
-    t_interior = median_ms(interior, [(step_k(qps, k),) for k in steps])
-    t_interior_one = median_ms(interior_one, [(step_k(step_k(qps, k), 0),) for k in steps])
-    interior_iterations = np.median([np.max(interior(step_k(qps, k)).iterations) for k in steps])
+    t_interior, interior_solutions = median_ms(interior, [(step_k(qps, k),) for k in steps])
+    t_interior_one, _ = median_ms(interior_one, [(step_k(step_k(qps, k), 0),) for k in steps])
+    interior_iterations = np.median([np.max(s.iterations) for s in interior_solutions])
     return (f"| {'safe' if cfg.safe else 'paper'} | {np.median(step_times) * 1e3:.2f} | {linearise:.2f} | {merit:.2f} "
             f"| {t_active:.2f} | {slowest:.0f} | {all_converged:.0f} | {t_interior:.2f} | {t_interior_one:.2f} "
             f"| {interior_iterations:.0f} |")
