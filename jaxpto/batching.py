@@ -22,11 +22,12 @@ def when_any(active, fn, *args, serial_up_to: int = 0):
     nested vmaps the outer ones turn the decision back into a select (fn then runs for every
     outer lane, as with a plain `lax.cond`).
 
-    serial_up_to: under `vmap`, when at most this many lanes are active, fn runs unbatched for
-    each of them in turn instead of for every lane (0: never). On a CPU a batched computation
-    costs about its lanes' sum (an interior point on one lane of six: a quarter); on a GPU the
-    batch is nearly free and this only serialises. Under nested vmaps the outer ones evaluate
-    both ways.
+    serial_up_to: under `vmap`, when at most this many lanes are active and some lane is not,
+    fn runs unbatched for each active lane in turn instead of for every lane (0: never). On a
+    CPU a batched computation costs about its lanes' sum (an interior point on one lane of
+    six: a quarter), so running lanes in turn pays only where it skips one: a batch whose
+    lanes are all active, a batch of one included, runs batched. On a GPU the batch is nearly
+    free and this only serialises. Under nested vmaps the outer ones evaluate both ways.
 
     fn is traced once, to a jaxpr that every branch below evaluates (tracing a solver's
     Python code is far slower than replaying its jaxpr).
@@ -57,10 +58,12 @@ def when_any(active, fn, *args, serial_up_to: int = 0):
         return lax.fori_loop(0, jnp.sum(active), one, zeros(lanes=active.shape))
 
     def some(active, *args):
-        """fn where some lane is active: for every lane, or for the active ones in turn."""
-        if serial_up_to < 1:
+        """fn where some lane is active: for every lane, or for the active ones in turn where
+        they are at most serial_up_to and not all of the lanes."""
+        limit = min(serial_up_to, active.shape[0] - 1)
+        if limit < 1:
             return select(active, *args)
-        return lax.cond(jnp.sum(active) <= serial_up_to, serial, select, active, *args)
+        return lax.cond(jnp.sum(active) <= limit, serial, select, active, *args)
 
     @jax.custom_batching.custom_vmap
     def run(active, *args):

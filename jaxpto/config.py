@@ -196,8 +196,9 @@ class SolverOptions:
                    or None (the SQP then takes the active-set method's last iterate).
     qp_active_set_iter  active-set iteration cap of each QP before the fallback.
     qp_fallback_serial  under `vmap` (the planner's candidates), when at most this many QPs of
-                   the batch need the fallback, it solves them one after another instead of
-                   solving the whole batch (`batching.when_any`); 0: the whole batch. On a CPU
+                   the batch need the fallback, and not all of them, it solves them one after
+                   another instead of solving the whole batch (`batching.when_any`); 0: the
+                   whole batch. On a CPU
                    the batch costs about the sum of its lanes, so this is cheaper there (2
                    cuts the safe PTO6 step by about a third: README, "The safe
                    formulation"; the planner's default there, `planner.default_options`); on

@@ -190,16 +190,15 @@ class PlannerPolicy:
         return plan.u0, memory, plan
 
 
-def default_options(cfg: PlannerConfig, n_candidates: int) -> SolverOptions:
+def default_options(cfg: PlannerConfig) -> SolverOptions:
     """The options `Planner(cfg)` plans with when given none: PLANNER_OPTIONS (a warm-started
     SQP capped at 5 iterations), and in the safe formulation on a CPU backend
-    (`jax.default_backend()`), with more than SERIAL_FALLBACK_ON_CPU candidates, the QP
-    fallback serial for up to that many. It changes the iterates by round-off only. The
-    fallback stays batched in the paper's formulation, whose QPs rarely need it; on a GPU,
-    where a batch costs about one lane; and for a batch no larger than the serial count,
-    where it would only serialise the whole batch (PTO1: 2.44-3.83 against 2.37-2.51 ms,
-    README, "The fallback for the few candidates that need it")."""
-    if cfg.safe and jax.default_backend() == "cpu" and n_candidates > SERIAL_FALLBACK_ON_CPU:
+    (`jax.default_backend()`) the QP fallback serial for up to SERIAL_FALLBACK_ON_CPU
+    candidates (`batching.when_any`, which keeps a batch batched when all its lanes need the
+    fallback, PTO1's one included). It changes the iterates by round-off only. The fallback
+    stays batched in the paper's formulation, whose QPs rarely need it, and on a GPU, where a
+    batch costs about one lane (README, "The fallback for the few candidates that need it")."""
+    if cfg.safe and jax.default_backend() == "cpu":
         return dataclasses.replace(PLANNER_OPTIONS, qp_fallback_serial=SERIAL_FALLBACK_ON_CPU)
     return PLANNER_OPTIONS
 
@@ -220,7 +219,7 @@ class Planner:
             raise ValueError(f"cfg must be a PlannerConfig, got {type(self.cfg).__name__}")
         self.targets = candidate_sets.resolve(candidates, self.cfg)
         self.candidates = candidates if isinstance(candidates, str) else "custom"
-        self.options = default_options(self.cfg, self.n_candidates) if options is None else options
+        self.options = default_options(self.cfg) if options is None else options
         if not isinstance(self.options, SolverOptions):
             raise ValueError(f"options must be a SolverOptions, got {type(self.options).__name__}")
 

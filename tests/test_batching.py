@@ -99,3 +99,27 @@ def test_serial_lanes_run_fn_once_each():
     jax.block_until_ready(out)
     np.testing.assert_array_equal(out, np.where(active, 2.0 * np.arange(6.0), 0.0))
     assert calls == [(), ()], calls
+
+
+@pytest.mark.parametrize("active", [[True], [True, True], [True, False], [False, True, True]])
+def test_serial_only_where_it_skips_a_lane(active):
+    """With serial_up_to=2, the active lanes run in turn only when some lane is inactive: a
+    batch whose lanes are all active (one lane included) runs batched, once, with the same
+    values (a host callback that sees the batch as one array: `jax.debug.callback` would be
+    called lane by lane)."""
+    calls = []
+
+    def double(v):
+        calls.append(np.shape(v))
+        return 2.0 * v
+
+    def fn(x):
+        return jax.pure_callback(double, jax.ShapeDtypeStruct(x.shape, x.dtype), x,
+                                 vmap_method="broadcast_all")
+
+    active = np.array(active)
+    x = jnp.arange(float(active.size))
+    out = jax.jit(jax.vmap(lambda a, x: when_any(a, fn, x, serial_up_to=2)))(active, x)
+    jax.block_until_ready(out)
+    np.testing.assert_array_equal(out, np.where(active, 2.0 * np.arange(active.size), 0.0))
+    assert calls == ([active.shape] if active.all() else [()] * int(active.sum())), calls

@@ -109,15 +109,15 @@ def test_step_fn_in_scan_equals_python_loop_without_recompiling(pto3):
     assert planner_module._plan_step_jit._cache_size() == size  # same shapes: no recompilation
 
 
-def test_default_options_follow_the_formulation_the_backend_and_the_batch(monkeypatch):
-    """Planner(cfg) plans with PLANNER_OPTIONS, but for the safe formulation on a CPU with more
-    than two candidates, where the QP fallback runs serial for up to two of them; options
-    given are kept."""
+def test_default_options_follow_the_formulation_and_the_backend(monkeypatch):
+    """Planner(cfg) plans with PLANNER_OPTIONS, but for the safe formulation on a CPU, where the
+    QP fallback runs serial for up to two candidates (`when_any` keeps a batch of one batched);
+    options given are kept."""
     safe, paper = jaxpto.PlannerConfig(), jaxpto.PlannerConfig.reproduction()
     serial = lambda cfg, name="pto3", **kw: jaxpto.Planner(cfg, name, **kw).options.qp_fallback_serial
     monkeypatch.setattr(jax, "default_backend", lambda: "cpu")
-    assert (serial(safe), serial(safe, "pto6"), serial(paper)) == (2, 2, 0)
-    assert serial(safe, "pto1") == serial(safe, [(-6.0, 15.0), (-2.0, 15.0)]) == 0
+    assert (serial(safe), serial(safe, "pto6"), serial(safe, "pto1"), serial(paper)) == (2, 2, 2, 0)
+    assert serial(safe, [(-6.0, 15.0), (-2.0, 15.0)]) == 2
     assert serial(safe, options=jaxpto.SolverOptions()) == 0
     monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
     assert (serial(safe), serial(paper)) == (0, 0)
