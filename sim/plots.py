@@ -7,7 +7,7 @@
 - `solve_time.png`: the planning step's wall time (ms) against time (planners that measured it);
 - `snapshots_<name>.png` per planner: the road, the EV (red) and SV (yellow: perceived,
   blue: not) footprints and, for a planner, every candidate's planned path (chosen red,
-  admissible grey, inadmissible faint), at four times (t = 0, 5, 10, 15 s for a 20 s episode).
+  admissible grey, inadmissible faint; where the fail-safe drives, its braking path red), at four times (t = 0, 5, 10, 15 s for a 20 s episode).
 
 `write_batch_figures(episodes, out_dir)` writes, for {(planner, traffic setting): per-episode
 metrics of `run_batch`}, `batch_<setting>.png`: per metric of `sim.stats.DISTRIBUTIONS`,
@@ -140,7 +140,7 @@ def _draw_snapshot(ax, log: EpisodeLog, k: int, name: str, perceived_index) -> N
             ax.plot(plan[b, :, 0], plan[b, :, 1], color=CANDIDATE_COLOR, lw=1.0, zorder=2,
                     alpha=0.9 if info.admissible[k, b] else 0.25,
                     ls="-" if info.admissible[k, b] else "--")
-        chosen = plan[info.choice[k]]
+        chosen = info.fail_safe_x[k] if info.choice[k] < 0 else plan[info.choice[k]]   # -1: the fail-safe
         ax.plot(chosen[:, 0], chosen[:, 1], color=CHOSEN_COLOR, lw=1.8, zorder=4)
     ev = np.asarray(footprint_corners(x_ev[0], x_ev[1], x_ev[2]))
     ax.add_patch(Polygon(ev, closed=True, fc=EV_COLOR, ec="k", lw=0.6, zorder=5))

@@ -16,11 +16,12 @@ left, in m. Entity paths, `<root>` being the policy's name (`pto1`, `pto3`, `pto
 - `<root>/scene/ev`: the EV's footprint (5.6 m x 2.0 m rotated by its heading), red, labelled with its speed, `LineStrips2D`
 - `<root>/scene/svs`: the SVs' footprints, yellow if perceived at this step, blue if not, labelled with their speeds, `LineStrips2D`
 - `<root>/scene/candidates`: every candidate's planned path (px, py) over the horizon: the chosen one red, admissible ones grey, inadmissible ones faint; labelled with the candidate's target (hover), `LineStrips2D`
+- `<root>/scene/fail_safe`: the fail-safe's braking path (px, py) over the horizon, red, at the steps where it drives (the safe formulation, no candidate admissible; none is chosen then), `LineStrips2D`
 - `<root>/scene/sv_predictions`: the perceived SVs' constant-velocity predicted paths over the horizon, `LineStrips2D`
 - `<root>/plots/speed/v`, `<root>/plots/speed/v_ref`: the EV's speed and the chosen candidate's target speed (m/s), `Scalars`
 - `<root>/plots/cruise_error`: |v - v_goal| (m/s), `Scalars`
 - `<root>/plots/acceleration`: the applied acceleration a (m/s^2), `Scalars`
-- `<root>/plots/min_h/now`: the minimum barrier h between the EV and its perceived SVs at the current state; `<root>/plots/min_h/plan`: the chosen plan's minimum h over the horizon (dimensionless, h < 0 inside the ellipse), `Scalars`
+- `<root>/plots/min_h/now`: the minimum barrier h between the EV and its perceived SVs at the current state; `<root>/plots/min_h/plan`: the chosen candidate's minimum h over the horizon, at the steps where a candidate is chosen (dimensionless, h < 0 inside the ellipse), `Scalars`
 - `<root>/plots/target_lane`: the chosen candidate's lane (0 = right .. 2 = left), `Scalars`
 - `<root>/plots/solve_time`: wall time of the planning step (ms; only if it was measured), `Scalars`
 - `<root>/plots/score/c<b>`: candidate b's evaluation score, at the steps where it is admissible, `Scalars`
@@ -160,6 +161,9 @@ def _log_plans(log: EpisodeLog, plan: Plan, scene: str, t, rec) -> None:
                  [B] * K + [0], rec, colors=colors.reshape(-1, 4),
                  radii=np.where(chosen, THICK, THIN).ravel(),
                  labels=_target_labels(log.policy.targets, cfg.lanes) * K)
+    engaged = np.asarray(plan.fail_safe, bool)                                     # (K,)
+    _send_strips(f"{scene}/fail_safe", t, plan.fail_safe_x[engaged][..., :2], np.append(engaged, False).astype(int),
+                 rec, colors=np.tile(CHOSEN_COLOR, (int(engaged.sum()), 1)), radii=np.full(int(engaged.sum()), THICK))
     k, m = np.nonzero(plan.perceived_index >= 0)                                   # (P,) each
     now = log.svs[k, plan.perceived_index[k, m]]                                   # (P, 4)
     paths = np.asarray(predict_svs(now, cfg.horizon, cfg.dt))[..., :2].swapaxes(0, 1)  # (P, N+1, 2)
@@ -191,7 +195,9 @@ def _log_plots(log: EpisodeLog, plots: str, root: str, rec) -> None:
     if log.solve_times is not None:
         series("solve_time", 1e3 * np.asarray(log.solve_times), "T_solve (ms)", (160, 160, 160))
     if isinstance(info, Plan):
-        series("min_h/plan", info.min_h[np.arange(K), info.choice], "min h, chosen plan", (255, 90, 90))
+        chosen = info.choice >= 0                  # -1: the fail-safe drives (no candidate's h)
+        series("min_h/plan", info.min_h[np.arange(K), np.maximum(info.choice, 0)], "min h, chosen plan",
+               (255, 90, 90), keep=chosen)
         for b, label in enumerate(_target_labels(log.policy.targets, cfg.lanes)):
             series(f"score/c{b}", info.score[:, b], label, PALETTE[b % len(PALETTE)], points=True,
                    keep=info.admissible[:, b])

@@ -79,3 +79,31 @@ def test_missing_matplotlib_says_what_to_install(log, tmp_path, monkeypatch):
     with pytest.raises(ImportError, match="pip install matplotlib"):
         write_figures({"pto3": log}, tmp_path / "figs")
     assert not (tmp_path / "figs").exists()
+
+
+@pytest.mark.parametrize("fail_safe", [False, True])
+def test_snapshot_draws_the_path_the_ev_follows_in_red(mpl_image, log, fail_safe):
+    """The red path is the chosen candidate's, or, where the fail-safe drives (choice -1, the
+    safe formulation with no admissible candidate), its braking path; the candidates are then
+    all grey."""
+    from matplotlib.colors import to_hex
+    from sim.metrics import perceived_indices
+    from sim.plots import CANDIDATE_COLOR, CHOSEN_COLOR, _draw_snapshot, _figure
+
+    k, plan = 3, log.info
+    if fail_safe:    # a stand-in for a fail-safe step: its path 1 m right of candidate 0's
+        braking = plan.x[k, 0] + np.array([0.0, -1.0, 0.0, 0.0, 0.0])
+        log = dataclasses.replace(log, info=plan._replace(
+            choice=plan.choice.copy(), fail_safe_x=plan.fail_safe_x.copy()))
+        log.info.choice[k], log.info.fail_safe_x[k] = -1, braking
+    ax = _figure().subplots()
+    _draw_snapshot(ax, log, k, "pto3", perceived_indices(log)[k])
+    paths = {CHOSEN_COLOR: [], CANDIDATE_COLOR: []}
+    for line in ax.lines:                 # the plans: N + 1 points (the lane lines have 2)
+        data = np.column_stack(line.get_data())
+        if len(data) == plan.x.shape[2]:
+            paths[to_hex(line.get_color())].append(data)
+    (red,) = paths[CHOSEN_COLOR]
+    expected = log.info.fail_safe_x[k] if fail_safe else plan.x[k, plan.choice[k]]
+    np.testing.assert_allclose(red, expected[:, :2])
+    assert len(paths[CANDIDATE_COLOR]) == plan.x.shape[1] - (0 if fail_safe else 1)

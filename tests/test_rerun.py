@@ -27,7 +27,7 @@ SCENARIO = dict(ego=[0.0, -6.0, 0.0, 15.0, 0.0],
                 sv_v_des=[8.0, 9.0, 10.0, 11.0], duration=2.0)
 ROOT_ENTITIES = [   # relative to the episode's root; score/c<b> for each candidate b
     "scene/road/edges", "scene/road/lane_lines", "scene/ev", "scene/svs", "scene/candidates",
-    "scene/sv_predictions", "plots/speed/v", "plots/speed/v_ref", "plots/cruise_error",
+    "scene/sv_predictions", "scene/fail_safe", "plots/speed/v", "plots/speed/v_ref", "plots/cruise_error",
     "plots/acceleration", "plots/min_h/now", "plots/min_h/plan", "plots/target_lane",
     "plots/solve_time", "plots/score/c0", "plots/score/c1", "plots/score/c2"]
 
@@ -81,14 +81,19 @@ def rgba(packed) -> np.ndarray:
 def log():
     log = sim.run_episode(sim.Scenario(**SCENARIO),
                           jaxpto.Planner(jaxpto.PlannerConfig.reproduction(horizon=20), "pto3"), time_steps=False)
-    # stand-ins: measured step times (timing the steps would compile the step again), and
-    # some unchosen candidates marked inadmissible (rare in a real episode: x_1 inside an
-    # SV's ellipse), so that both kinds of paths are drawn
+    # stand-ins: measured step times (timing the steps would compile the step again), some
+    # unchosen candidates marked inadmissible (rare in a real episode: x_1 inside an SV's
+    # ellipse), so that both kinds of paths are drawn, and at every fifth step from the
+    # second the fail-safe driving (the safe formulation's, when no candidate is admissible:
+    # choice -1), along a path of its own
     plan = log.info
     unchosen = np.arange(plan.x.shape[1]) != plan.choice[:, None]
     admissible = plan.admissible & ~(unchosen & (np.arange(log.n_steps) % 3 == 0)[:, None])
-    return dataclasses.replace(log, solve_times=np.linspace(0.01, 0.02, log.n_steps),
-                               info=plan._replace(admissible=admissible))
+    engaged = np.arange(log.n_steps) % 5 == 1
+    braking = plan.x[:, 0] + np.array([0.0, -1.0, 0.0, 0.0, 0.0])
+    info = plan._replace(admissible=admissible, choice=np.where(engaged, -1, plan.choice), fail_safe=engaged,
+                         fail_safe_x=np.where(engaged[:, None, None], braking, plan.fail_safe_x))
+    return dataclasses.replace(log, solve_times=np.linspace(0.01, 0.02, log.n_steps), info=info)
 
 
 @pytest.fixture(scope="module")
@@ -166,14 +171,30 @@ def test_candidates_chosen_red_others_grey(log, tables):
         assert len(strips[k]) == B and all(len(s) == N1 for s in strips[k])
         c = rgba(colors[k])
         red = (c[:, 0] > 200) & (c[:, 1] < 100) & (c[:, 2] < 100)
-        assert list(np.nonzero(red)[0]) == [log.info.choice[k]]
-        np.testing.assert_allclose(strips[k][log.info.choice[k]],
-                                   log.info.x[k, log.info.choice[k], :, :2], atol=1e-4)
+        choice = log.info.choice[k]
+        assert list(np.nonzero(red)[0]) == ([choice] if choice >= 0 else [])   # -1: the fail-safe
+        if choice >= 0:
+            np.testing.assert_allclose(strips[k][choice], log.info.x[k, choice, :, :2], atol=1e-4)
         others = ~red
         assert np.all(c[others, 0] == c[others, 1]) and np.all(c[others, 1] == c[others, 2])
         faint = c[:, 3] < 128
         assert np.all(faint[others] == ~log.info.admissible[k, others])
     assert not log.info.admissible.all()     # both kinds were drawn
+
+
+def test_fail_safe_path_drawn_red_where_it_drives(log, tables):
+    table = tables["/pto3/scene/fail_safe"]
+    strips = table.column("LineStrips2D:strips").to_pylist()
+    colors = table.column("LineStrips2D:colors").to_pylist()
+    engaged = log.info.fail_safe
+    assert engaged.any() and not engaged.all()
+    assert len(strips) == log.n_steps + 1 and strips[-1] == []
+    for k in range(log.n_steps):
+        assert len(strips[k]) == int(engaged[k])
+        if engaged[k]:
+            np.testing.assert_allclose(strips[k][0], log.info.fail_safe_x[k, :, :2], atol=1e-4)
+            c = rgba(colors[k])[0]
+            assert c[0] > 200 and c[1] < 100 and c[2] < 100
 
 
 def test_sv_predictions_are_constant_velocity(log, tables):
@@ -210,8 +231,11 @@ def test_time_series_values(log, tables):
     index = log.info.perceived_index[k][log.info.perceived_index[k] >= 0]
     d = log.svs[k, index, :2] - log.ego[k, :2]
     np.testing.assert_allclose(h[0], np.min((d[:, 0] / 3.0) ** 2 + (d[:, 1] / 2.0) ** 2 - 1.0))
-    np.testing.assert_allclose(scalars("min_h/plan")[1],
-                               log.info.min_h[np.arange(K), log.info.choice])
+    # the chosen candidate's minimum h, none where the fail-safe drives
+    chosen = np.nonzero(log.info.choice >= 0)[0]
+    t, h = scalars("min_h/plan")
+    np.testing.assert_allclose(t, chosen * 0.1, atol=1e-9)
+    np.testing.assert_allclose(h, log.info.min_h[chosen, log.info.choice[chosen]])
     # each candidate's score, only at the steps where it is admissible
     for b in range(len(log.policy.targets)):
         t, s = scalars(f"score/c{b}")
