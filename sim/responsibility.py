@@ -92,7 +92,7 @@ def rss_distance(v_rear, v_front, p: ResponsibilityParams):
 
 def contacts(ego, svs, dt: float, p: ResponsibilityParams = ResponsibilityParams()) -> Contacts:
     """The contacts of an episode and who is responsible: ego (K+1, 5), svs (K+1, n, 4)."""
-    overlap = jax.vmap(lambda e, o: footprints_overlap(e, o, p.length, p.width))(ego, svs)   # (K+1, n)
+    overlap = jax.vmap(lambda e, o: footprints_overlap(e, o, p.length, p.width, p.length, p.width))(ego, svs)
     begins = overlap[1:] & ~overlap[:-1]
     return Contacts(begins, begins & ev_responsible(ego, svs, dt, p))
 

@@ -84,3 +84,14 @@ def test_no_contact_no_fault():
 def test_bad_parameters(bad):
     with pytest.raises(ValueError, match="ResponsibilityParams"):
         ResponsibilityParams(**bad)
+
+
+def test_contacts_use_the_given_footprint_for_every_vehicle():
+    """A rear-end closing to a 5.3 m centre gap: a contact with 5.6 m cars, none with highway-env's
+    5 m ones (the SVs' footprint too, not only the EV's)."""
+    ego, sv = straight(0.0, -6.0, 10.0), straight(8.0, -6.0, 10.0)
+    sv[:, 0] -= np.clip(np.arange(K + 1) - 10, 0, 3) * 0.9          # closes to 5.3 m, then holds
+    short = ResponsibilityParams(length=5.0, width=2.0)
+    for params, expected in ((ResponsibilityParams(), 1), (short, 0)):
+        c = contacts(ego, as_sv(sv)[:, None, :], DT, params)
+        assert int(np.sum(c.begins)) == expected, params
