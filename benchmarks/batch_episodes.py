@@ -2,7 +2,8 @@
 
 For each number of (host) devices D and chunk size C (scenarios per compiled call, a
 multiple of D), `sim.run_batch` runs `--chunks-per-run` chunks of random scenarios (20 s)
-(traffic setting `--behaviour`) with the default planner and reports the compile time and
+(traffic setting `--behaviour`) with the planner in the paper's formulation
+(`PlannerConfig.reproduction()`, default options) and reports the compile time and
 the episodes per second of the compiled runs. Host devices are XLA's CPU device split
 (`--xla_force_host_platform_device_count`): each D runs in a fresh subprocess. On a GPU
 machine run it with `--host-devices 1` (JAX then uses the GPU) and larger `--chunks`.

@@ -3,7 +3,7 @@
 Runs a candidate set (--planner, default pto6) in the safe formulation with the separation
 constraints imposed by the augmented Lagrangian (`SolverOptions(separation_method=
 "augmented_lagrangian")`, weight --al-weight, margin --al-margin, active-set cap
---al-active-set-iter, SQP iterations --max-iter, on top of the planner's default options) on
+--al-active-set-iter, SQP iterations --max-iter, on top of `PLANNER_OPTIONS`, the fallback batched) on
 the first --n random scenarios of a committed `python -m sim batch` run of the default
 (--reference, its seed and traffic setting), and prints both statistics tables and the paired
 differences per episode. The default reproduced those committed runs' episodes bitwise

@@ -152,10 +152,10 @@ def _iterate(qp: StageQP, sd: _Sides, st: _State) -> _State:
         iteration=new.iteration, stalled=True, r_d=new.r_d, r_dyn=new.r_dyn, r_x0=new.r_x0, mu=new.mu))
 
 
-def solve(qp: StageQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, active=True,
+def solve(qp: StageQP, max_iter: int = 40, tol: float = 1e-10, active=True,
           active_set_multipliers: bool = False, violated_at_penalty: bool = False) -> QPSolution:
     """Solve the QP to tolerance `tol` on the scaled KKT residual, in at most `max_iter`
-    iterations. z_init: optional flat initial primal (default zero). active: a traced bool;
+    iterations, from a zero primal (its initial state x_init). active: a traced bool;
     where False no iteration runs (for `batching.when_any`, under which the lanes that do not
     need the method must stop at once).
 
@@ -168,7 +168,7 @@ def solve(qp: StageQP, max_iter: int = 40, tol: float = 1e-10, z_init=None, acti
     `active_set` would read as active."""
     sd = _sides(qp)
     nx = qp.q.shape[-1]
-    z0 = (jnp.zeros(qp.q.size + qp.r.size, qp.q.dtype) if z_init is None else z_init).at[:nx].set(qp.x_init)
+    z0 = jnp.zeros(qp.q.size + qp.r.size, qp.q.dtype).at[:nx].set(qp.x_init)
     g0 = sd.sign * (constraint_values(qp, z0) - sd.bound0)
     has, has_soft = sd.has, sd.has_soft
     state = _with_residuals(qp, sd, _State(

@@ -33,7 +33,7 @@ def rk4_step(x, u, dt):
 def rollout(x0, us, dt):
     """States x_0..x_N from x0 (5,) under inputs us (N, 2) -> (N+1, 5)."""
     xs = [x0]
-    for u in us:                          # used outside the hot path (initial guesses); N small
+    for u in us:                          # a Python loop: for short input sequences (tests, examples)
         xs.append(rk4_step(xs[-1], u, dt))
     return jnp.stack(xs)
 

@@ -24,7 +24,6 @@ from .config import SolverOptions
 from .qp import StageQP, QPSolution, StageVectors
 
 QP_SOLVED, QP_SOLVED_BY_FALLBACK, QP_NOT_SOLVED = 0, 1, 2
-QP_STATUS_NAMES = ("solved", "solved by fallback", "not solved")
 
 
 class QPStep(NamedTuple):

@@ -16,7 +16,8 @@ PAPER = {
     "pto6": dict(e_mean=0.166, e_max=0.518, S_min=3.195, P_safe=100, A_mean=0.150,
                  T_solve_ms=28.690, L_long=294.407, P_LC=100),
 }
-# The independent CasADi + IPOPT reproduction, `default` preset (SPEC §8).
+# The independent CasADi + IPOPT reproduction of the paper's formulation with lambda = 5e5 (SPEC §8;
+# the `reproduction` preset).
 REFERENCE = {
     "pto1": dict(e_mean=3.79, L_long=223.0, P_safe=100, collisions=0),
     "pto3": dict(e_mean=0.063, e_max=0.35, S_min=2.58, L_long=298.1, P_LC=99.0, P_safe=100,

@@ -52,7 +52,7 @@ class LossWeights(NamedTuple):
     """The episode loss's terms: speed the mean squared relative speed error
     ((v - v_goal) / v_goal)^2; collision log(1 + O / COLLISION_SCALE), O the time integral
     of the soft overlap with every SV (m^2 s); comfort the mean of (a / 3 m/s^2)^2 +
-    (omega_dot / 2 rad/s^3)^2 (the paper's bounds)."""
+    (omega_dot / 2 rad/s^2)^2 (the paper's bounds)."""
 
     speed: float = 1.0
     collision: float = 1.0
