@@ -150,6 +150,9 @@ class PlannerConfig:
         if not lanes or not all(math.isfinite(y) and self.py_min <= y <= self.py_max for y in lanes):
             raise ValueError(f"lanes must be a non-empty tuple of finite lane centres within "
                              f"[py_min, py_max] = [{self.py_min}, {self.py_max}], got {self.lanes!r}")
+        if any(right >= left for right, left in zip(lanes, lanes[1:])):
+            raise ValueError(f"lanes must be strictly increasing (the right lane first, y to the left), "
+                             f"got {self.lanes!r}")
         object.__setattr__(self, "lanes", lanes)
         weights = as_floats("eval_weights", self.eval_weights)
         if len(weights) != 4 or not all(math.isfinite(w) and w >= 0 for w in weights):

@@ -212,6 +212,8 @@ def test_bad_input_raises_value_error_naming_it(pto3, call, match):
     (lambda: jaxpto.PlannerConfig(safety_eta=0.5), "safety_eta must be >= 1"),
     (lambda: jaxpto.PlannerConfig(lanes=(-14.0, -6.0, -2.0)), "lanes must be .* within"),
     (lambda: jaxpto.PlannerConfig(lanes=-6.0), "lanes must be a sequence"),
+    (lambda: jaxpto.PlannerConfig(lanes=(-2.0, -10.0, -6.0)), "lanes must be strictly increasing"),
+    (lambda: jaxpto.PlannerConfig(lanes=(-10.0, -6.0, -6.0)), "lanes must be strictly increasing"),
     (lambda: jaxpto.PlannerConfig(v_goal=30.0), "v_goal must lie in"),
     (lambda: jaxpto.PlannerConfig(dt=True), "dt must be"),
 ])
