@@ -52,22 +52,33 @@ jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceab
 INFEASIBLE_VIOLATION = 1e-6
 
 
+def at_first_point(planner: jaxpto.Planner, piece):
+    """A compiled function of (memory, x, svs): piece(xs, us, params) for every candidate at
+    the point `sqp.solve` starts from (its warm start, through `sqp.initial_point`), vmapped
+    as the planner's candidates are (params as `ocp_params` builds them: in the safe
+    formulation with the separation constraints' SVs)."""
+    cfg, targets = planner.cfg, jnp.asarray(planner.targets)
+    bd = sqp.Bounds.of(cfg)
+
+    @jaxpto.jit
+    def run(memory, x, svs):
+        params = ocp_params(x, svs, targets[:, 0], targets[:, 1], cfg)
+
+        def one(y_goal, v_ref, xs, us):
+            own = params._replace(y_goal=y_goal, v_ref=v_ref)
+            return piece(*sqp.initial_point(own, xs, us, bd), own)
+
+        return jax.vmap(one)(targets[:, 0], targets[:, 1], memory.x, memory.u)
+
+    return run
+
+
 def record_first_qps(planner: jaxpto.Planner, ego, svs):
     """The first QP of every candidate at every step (StageQP with leading axes (K, B)) and
     the multipliers each is warm-started from (StageVectors, (K, B, ...))."""
     cfg, opts = planner.cfg, planner.options
-    targets = jnp.asarray(planner.targets)
     bd = sqp.Bounds.of(cfg)
-
-    @jaxpto.jit
-    def first_qps(memory, x, s):
-        params = ocp_params(x, s, targets[:, 0], targets[:, 1], cfg)
-
-        def one(y_goal, v_ref, xs, us):     # the QP `sqp.solve` starts with
-            own = params._replace(y_goal=y_goal, v_ref=v_ref)
-            return sqp.linearise(*sqp.initial_point(own, xs, us, bd), own, cfg, opts, bd)[1]
-
-        return jax.vmap(one)(targets[:, 0], targets[:, 1], memory.x, memory.u)
+    first_qps = at_first_point(planner, lambda xs, us, p: sqp.linearise(xs, us, p, cfg, opts, bd)[1])
 
     memory = planner.init(ego[0])
     qps, warm = [], []

@@ -6,8 +6,9 @@ of its first SQP iteration are timed on their own, each batched over the six can
 the planner batches them (per-step medians, ms, compile excluded):
 
     step           the whole planning step (`Planner.step`)
-    linearise      `sqp.linearise` at the warm start: the GGN model and the QP
-    merit          `sqp.merit_terms` at the warm start (one trial point of the line search)
+    linearise      `sqp.linearise` where the SQP starts (the warm start through
+                   `sqp.initial_point`): the GGN model and the QP
+    merit          `sqp.merit_terms` there (one trial point of the line search)
     active set     `active_set.solve` on the first QP, warm-started, capped at
                    `qp_active_set_iter`; with the largest iteration count over the six
                    candidates (the batch runs that many) and how often all six converge
@@ -29,9 +30,8 @@ import numpy as np
 
 import jaxpto
 from jaxpto import active_set, interior_point, sqp
-from jaxpto.ocp import ocp_params
 from plan_step import record_problems, time_planner
-from qp_convergence import record_first_qps
+from qp_convergence import at_first_point, record_first_qps
 
 jax.config.update("jax_enable_x64", True)   # this script calls jaxpto's traceable internals (jaxpto.precision)
 
@@ -48,24 +48,6 @@ def median_ms(fn, calls) -> tuple[float, list]:
     return float(np.median(times)) * 1e3, outputs
 
 
-def at_warm_start(planner: jaxpto.Planner, piece):
-    """A compiled function of (memory, x, svs): piece(xs, us, params) for every candidate at
-    its warm start, vmapped as the planner's candidates are (params as `ocp_params` builds
-    them: in the safe formulation with the separation constraints' SVs)."""
-    cfg, targets = planner.cfg, jnp.asarray(planner.targets)
-
-    @jaxpto.jit
-    def run(memory, x, svs):
-        params = ocp_params(x, svs, targets[:, 0], targets[:, 1], cfg)
-
-        def one(y_goal, v_ref, xs, us):
-            return piece(xs, us, params._replace(y_goal=y_goal, v_ref=v_ref))
-
-        return jax.vmap(one)(targets[:, 0], targets[:, 1], memory.x, memory.u)
-
-    return run
-
-
 def breakdown(planner: jaxpto.Planner, ego, svs) -> str:
     cfg, opts = planner.cfg, planner.options
     bd = sqp.Bounds.of(cfg)
@@ -75,8 +57,8 @@ def breakdown(planner: jaxpto.Planner, ego, svs) -> str:
         memories.append(memory)
         _, memory = planner.step(memory, x, s)
     calls = [(m, jnp.asarray(x), jnp.asarray(s)) for m, x, s in zip(memories, ego, svs)]
-    linearise, _ = median_ms(at_warm_start(planner, lambda xs, us, p: sqp.linearise(xs, us, p, cfg, opts, bd)), calls)
-    merit, _ = median_ms(at_warm_start(planner, lambda xs, us, p: sqp.merit_terms(xs, us, p, cfg, bd, opts)), calls)
+    linearise, _ = median_ms(at_first_point(planner, lambda xs, us, p: sqp.linearise(xs, us, p, cfg, opts, bd)), calls)
+    merit, _ = median_ms(at_first_point(planner, lambda xs, us, p: sqp.merit_terms(xs, us, p, cfg, bd, opts)), calls)
 
     qps, warm = record_first_qps(planner, ego, svs)
     step_k = lambda tree, k: jax.tree.map(lambda a: a[k], tree)
