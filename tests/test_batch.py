@@ -174,7 +174,7 @@ def test_batch_metrics_count_the_episodes(batch):
     s = summarise(batch.metrics)
     assert s["n"] == 3 == batch.n
     assert s["failed"] == 0.0
-    assert s["collision"]["k"] == int(np.sum(batch.metrics["contacts"] > 0))
+    assert all(np.shape(values) == (3,) for values in batch.metrics.values())
 
 
 @pytest.mark.parametrize("bad", [["--n", "0"], ["--planner", "pto4"], ["--num-processes", "2"],

@@ -21,9 +21,11 @@ def paper_runs():
     return logs, {name: sim.episode_metrics(log) for name, log in logs.items()}
 
 
-# The independent CasADi + IPOPT reproduction of SPEC §8 (default preset), and how far a
-# closed loop may drift from it: 200 steps of a capped iterative solver amplify round-off and
-# solver differences, so the bounds allow a few % (S_min, e_max) to tens of % (e_mean ~ 0.1).
+# The independent CasADi + IPOPT reproduction of SPEC §8 (its `default` preset, our
+# `reproduction`), and how far a closed loop may drift from it: 200 steps of a capped
+# iterative solver amplify round-off and solver differences, so the bounds allow 10-20 %
+# (S_min, e_max) and 50 % (e_mean ~ 0.1), on either side: a closed loop far better than the
+# reference's is as suspect as one far worse.
 REFERENCE = {"pto1": dict(e_mean=3.79, L_long=223.0), "pto3": dict(e_mean=0.063, e_max=0.35, S_min=2.58,
                                                                      L_long=298.1, P_LC=99.0),
              "pto6": dict(e_mean=0.134, e_max=1.04, S_min=3.06, L_long=296.2, P_LC=99.5)}
@@ -38,15 +40,15 @@ def test_paper_behaviour(paper_runs):
     assert m["pto1"]["e_mean"] == pytest.approx(ref["pto1"]["e_mean"], rel=0.1)
     assert m["pto1"]["L_long"] == pytest.approx(ref["pto1"]["L_long"], abs=5.0)
     for name in ("pto3", "pto6"):
-        assert m[name]["e_mean"] < 2.0 * ref[name]["e_mean"]
-        assert m[name]["e_max"] < 1.2 * ref[name]["e_max"]
-        assert m[name]["S_min"] > 0.9 * ref[name]["S_min"]
+        assert m[name]["e_mean"] == pytest.approx(ref[name]["e_mean"], rel=0.5)
+        assert m[name]["e_max"] == pytest.approx(ref[name]["e_max"], rel=0.2)
+        assert m[name]["S_min"] == pytest.approx(ref[name]["S_min"], rel=0.1)
         assert m[name]["L_long"] == pytest.approx(ref[name]["L_long"], abs=3.0)
         assert m[name]["P_LC"] >= ref[name]["P_LC"] - 1.0
     for name in m:
         assert m[name]["P_safe"] == 100.0
     assert m["pto1"]["collisions"] == 0 and m["pto6"]["collisions"] == 0
-    assert m["pto3"]["collisions"] <= 3
+    assert m["pto3"]["collisions"] <= 2            # the reference's two steps
 
 
 def test_ev_stays_within_bounds_and_inputs_are_admissible(paper_runs):

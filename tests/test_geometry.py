@@ -72,8 +72,11 @@ def test_corners_hand_values():
     c, s = math.cos(0.2), math.sin(0.2)
     corners = np.asarray(footprint_corners(0.0, 0.0, 0.2))
     np.testing.assert_allclose(corners[3], [2.8 * c + s, 2.8 * s - c])    # front-right
-    batch = footprint_corners(jnp.zeros(7), jnp.zeros(7), jnp.linspace(-0.2, 0.2, 7))
+    headings = np.linspace(-0.2, 0.2, 7)
+    batch = footprint_corners(jnp.zeros(7), jnp.zeros(7), jnp.asarray(headings))
     assert batch.shape == (7, 4, 2)
+    for k, theta in enumerate(headings):       # batched corners are the unbatched ones
+        np.testing.assert_allclose(batch[k], footprint_corners(0.0, 0.0, float(theta)), atol=1e-15)
 
 
 def test_many_svs_and_none():
@@ -83,7 +86,8 @@ def test_many_svs_and_none():
     assert footprints_overlap(ev(), jnp.zeros((0, 4))).shape == (0,)
     # vmap over EV states (the metrics do this over time)
     egos = jnp.stack([ev(0.0), ev(20.0)])
-    assert jax.vmap(footprints_overlap, in_axes=(0, None))(egos, svs).shape == (2, 4)
+    np.testing.assert_array_equal(jax.vmap(footprints_overlap, in_axes=(0, None))(egos, svs),
+                                  [[True, False, False, True], [False] * 4])    # 20 m on: clear of all
 
 
 def test_sv_overlaps():

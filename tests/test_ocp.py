@@ -92,10 +92,13 @@ def _three_rows(svs):
     return np.concatenate([svs, np.zeros((3 - len(svs), 4))]), np.arange(3) < len(svs)
 
 
-def test_an_sv_on_the_ev_gives_a_finite_solution():
+def test_an_sv_on_the_ev_gives_a_finite_solution_and_says_it_is_infeasible():
+    """An SV centred on the EV at its speed: no plan can separate them, and the solve says so
+    (status "infeasible", the violation reported) instead of failing or returning NaN."""
     svs, valid = _three_rows([[0.0, -6.0, 15.0, 0.0]])                  # SV centre on the EV
     sol = jaxpto.solve_ocp(np.array([0.0, -6.0, 0.0, 15.0, 0.0]), svs, -6.0, valid=valid)
-    assert sol.status != "failed" and np.all(np.isfinite(sol.x)) and np.isfinite(sol.cost)
+    assert sol.status == "infeasible" and sol.separation > 0.1
+    assert np.all(np.isfinite(sol.x)) and np.isfinite(sol.cost)
     assert sol.x.shape == (51, 5) and sol.u.shape == (50, 2) and isinstance(sol.iterations, int)
 
 

@@ -9,8 +9,8 @@ import pytest
 from jaxpto.compile import jit
 from sim.behaviour import LANES, Behaviour
 from jaxpto.geometry import LENGTH
-from sim.random_scenarios import (SETTINGS, TrafficSettings, _candidates, _scaled, _uniforms, avoidable, random_scenarios,
-                                  sample, scenario_at)
+from sim.random_scenarios import (_CANDIDATES, SETTINGS, TrafficSettings, _candidates, _indexed_keys, _scaled, _uniforms,
+                                  avoidable, random_scenarios, sample, scenario_at)
 from sim.scenario import Scenario
 
 
@@ -129,11 +129,20 @@ def test_avoidability_check_rejects_what_braking_cannot_avoid():
 
 
 def test_sample_reports_its_rejections():
+    """Against the raw draws (candidate i from (key, i), with the avoidability check of each):
+    the scenarios are the avoidable candidates in order, `candidates` ends at the last one used
+    and `rejected` counts the others before it."""
     tight = dataclasses.replace(SETTINGS["mixed"], ev_gap=(-20.0, -10.0))    # the EV starts too close
-    drawn = sample(jax.random.key(0), 20, tight)
-    assert drawn.rejected > 0 and drawn.candidates == 20 + drawn.rejected
-    fair = sample(jax.random.key(0), 20, SETTINGS["idm"])
-    assert fair.candidates == 20 + fair.rejected
+    for settings, some_rejected in ((tight, True), (SETTINGS["idm"], False)):
+        drawn = sample(jax.random.key(0), 20, settings)
+        rounds = [jax.device_get(_candidates(_indexed_keys(jax.random.key(0), first), settings))
+                  for first in range(0, drawn.candidates, _CANDIDATES)]
+        ok = np.concatenate([np.asarray(o) for _, o in rounds])[:drawn.candidates]
+        assert ok[-1] and np.sum(ok) == 20 and np.sum(~ok) == drawn.rejected
+        assert (drawn.rejected > 0) == some_rejected
+        raw = jax.tree.map(lambda *a: np.concatenate(a)[:drawn.candidates][ok], *[b for b, _ in rounds])
+        np.testing.assert_array_equal(drawn.scenarios.svs, raw.svs)
+        np.testing.assert_array_equal(drawn.scenarios.ego, raw.ego)
 
 
 def test_bad_settings():

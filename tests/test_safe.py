@@ -86,6 +86,20 @@ def test_separation_keeps_the_braking_gap_behind_a_leader():
     assert g(-5.85 + 0.01, 0) < 0 and g(-2 ** (1 / 8) * 5.85 - 0.01, 0) > 0 > g(-2 ** (1 / 8) * 5.85 + 0.01, 0)
 
 
+def test_separation_leaves_a_follower_its_braking_gap():
+    """In front of another lane's follower (side -1) the EV leaves it the follower's RSS
+    distance: the EV at 10 m/s ahead of an SV at 15 m/s, d = 1.5 + 125 / 12 m in front of the
+    footprints and the margin; a follower slower than the EV (10 behind 15: v rho + (v^2 -
+    v_f^2) / 2b = 1 - 125 / 12 < 0) gets none, only the footprints."""
+    gap = 15.0 * 0.1 + (15.0 ** 2 - 10.0 ** 2) / 12.0
+    g = lambda dx, v_ev, v_sv: float(separation(jnp.array([dx, 0.0, 0.0, v_ev, 0.0]), jnp.array([0.0, 0.0, v_sv, 0.0]),
+                                                -1, CFG))
+    box, reach = 5.85 + gap, gap / 2 + 2 ** (1 / 8) * (5.85 + gap / 2)
+    assert g(box - 0.01, 10.0, 15.0) < 0 and g(reach + 0.01, 10.0, 15.0) > 0 > g(reach - 0.01, 10.0, 15.0)
+    plain = 2 ** (1 / 8) * 5.85
+    assert g(5.85 - 0.01, 15.0, 10.0) < 0 and g(plain + 0.01, 15.0, 10.0) > 0 > g(plain - 0.01, 15.0, 10.0)
+
+
 # The safe OCP's problems: separation constraints active (a slower leader, a merge behind a
 # leader in front of a follower, a cut-in ahead) but satisfiable from x0.
 PROBLEMS = [

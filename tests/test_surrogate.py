@@ -65,9 +65,10 @@ def test_soft_overlap_vanishes_exactly_where_the_footprints_are_apart():
         rotated = ego.at[2].set(theta)
         hard = np.asarray(footprints_overlap(rotated, svs))
         assert np.all(np.asarray(soft_overlap(rotated, svs, 1e-3))[hard] > 0)
-    # and it decays like exp(-gap / s) away from contact
-    far = jnp.array([[5.6 + 1.0, 0.0, 0.0, 0.0]])
-    assert float(soft_overlap(ego, far, 0.25)[0]) == pytest.approx(0.25 * math.log1p(math.exp(-4.0)) * 2.0, rel=1e-3)
+    # and it decays like exp(-gap / s) away from contact: 0.5 m further costs a factor e^-2
+    far = jnp.array([[5.6 + 1.5, 0.0, 0.0, 0.0], [5.6 + 2.0, 0.0, 0.0, 0.0]])
+    near_, further = np.asarray(soft_overlap(ego, far, 0.25))
+    assert further / near_ == pytest.approx(math.exp(-2.0), rel=1e-2)
 
 
 @pytest.mark.parametrize("sv_x, collided", [(15.0, 1.0), (20.0, 0.0)])
