@@ -201,10 +201,9 @@ class SolverOptions:
     qp_fallback_serial  under `vmap` (the planner's candidates), when at most this many QPs of
                    the batch need the fallback, and not all of them, it solves them one after
                    another instead of solving the whole batch (`batching.when_any`); 0: the
-                   whole batch. On a CPU
-                   the batch costs about the sum of its lanes, so this is cheaper there (2
-                   cuts the safe PTO6 step by about a third: README, "The safe
-                   formulation"; the planner's default there, `planner.default_options`); on
+                   whole batch. On a CPU the batch costs about the sum of its lanes, so this
+                   is cheaper there (2 cuts the safe PTO6 step by about a third: README, "The
+                   safe formulation"; the planner's default there, `planner.default_options`); on
                    a GPU, or under a further vmap (`sim.run_batch` on a GPU), keep 0. It
                    changes the iterates only by round-off.
     qp_fallback_marks_violated  the fallback's multipliers name its active set for the

@@ -7,7 +7,8 @@
 - `solve_time.png`: the planning step's wall time (ms) against time (planners that measured it);
 - `snapshots_<name>.png` per planner: the road, the EV (red) and SV (yellow: perceived,
   blue: not) footprints and, for a planner, every candidate's planned path (chosen red,
-  admissible grey, inadmissible faint; where the fail-safe drives, its braking path red), at four times (t = 0, 5, 10, 15 s for a 20 s episode).
+  admissible grey, inadmissible faint; where the fail-safe drives, its braking path red), at
+  four times (t = 0, 5, 10, 15 s for a 20 s episode).
 
 `write_batch_figures(episodes, out_dir)` writes, for {(planner, traffic setting): per-episode
 metrics of `run_batch`}, `batch_<setting>.png`: per metric of `sim.stats.DISTRIBUTIONS`,

@@ -162,8 +162,9 @@ def _log_plans(log: EpisodeLog, plan: Plan, scene: str, t, rec) -> None:
                  radii=np.where(chosen, THICK, THIN).ravel(),
                  labels=_target_labels(log.policy.targets, cfg.lanes) * K)
     engaged = np.asarray(plan.fail_safe, bool)                                     # (K,)
+    n_engaged = int(engaged.sum())
     _send_strips(f"{scene}/fail_safe", t, plan.fail_safe_x[engaged][..., :2], np.append(engaged, False).astype(int),
-                 rec, colors=np.tile(CHOSEN_COLOR, (int(engaged.sum()), 1)), radii=np.full(int(engaged.sum()), THICK))
+                 rec, colors=np.tile(CHOSEN_COLOR, (n_engaged, 1)), radii=np.full(n_engaged, THICK))
     k, m = np.nonzero(plan.perceived_index >= 0)                                   # (P,) each
     now = log.svs[k, plan.perceived_index[k, m]]                                   # (P, 4)
     paths = np.asarray(predict_svs(now, cfg.horizon, cfg.dt))[..., :2].swapaxes(0, 1)  # (P, N+1, 2)
