@@ -217,11 +217,11 @@ class Planner:
         self.cfg = PlannerConfig() if cfg is None else cfg
         if not isinstance(self.cfg, PlannerConfig):
             raise ValueError(f"cfg must be a PlannerConfig, got {type(self.cfg).__name__}")
-        self.targets = candidate_sets.resolve(candidates, self.cfg)
-        self.candidates = candidates if isinstance(candidates, str) else "custom"
         self.options = default_options(self.cfg) if options is None else options
         if not isinstance(self.options, SolverOptions):
             raise ValueError(f"options must be a SolverOptions, got {type(self.options).__name__}")
+        self.targets = candidate_sets.resolve(candidates, self.cfg)
+        self.candidates = candidates if isinstance(candidates, str) else "custom"
 
     @property
     def n_candidates(self) -> int:

@@ -92,10 +92,9 @@ def test_snapshot_draws_the_path_the_ev_follows_in_red(mpl_image, log, fail_safe
 
     k, plan = 3, log.info
     if fail_safe:    # a stand-in for a fail-safe step: its path 1 m right of candidate 0's
-        braking = plan.x[k, 0] + np.array([0.0, -1.0, 0.0, 0.0, 0.0])
-        log = dataclasses.replace(log, info=plan._replace(
-            choice=plan.choice.copy(), fail_safe_x=plan.fail_safe_x.copy()))
-        log.info.choice[k], log.info.fail_safe_x[k] = -1, braking
+        choice, fail_safe_x = plan.choice.copy(), plan.fail_safe_x.copy()
+        choice[k], fail_safe_x[k] = -1, plan.x[k, 0] + np.array([0.0, -1.0, 0.0, 0.0, 0.0])
+        log = dataclasses.replace(log, info=plan._replace(choice=choice, fail_safe_x=fail_safe_x))
     ax = _figure().subplots()
     _draw_snapshot(ax, log, k, "pto3", perceived_indices(log)[k])
     paths = {CHOSEN_COLOR: [], CANDIDATE_COLOR: []}
