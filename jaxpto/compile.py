@@ -1,5 +1,6 @@
 """How jaxpto's programs are compiled: `jit` is `jax.jit` with the XLA options they run best with;
-`use_persistent_cache` keeps them on disk for the next process (the command-line tools use it).
+`compile_once` keeps a compiled program for the rest of the process, and `use_persistent_cache`
+on disk for the next process (the command-line tools use it).
 
 Every program that jaxpto and sim compile goes through `jit`. The options are fields of
 XLA's DebugOptions, which every backend accepts and only the CPU backend reads:
@@ -19,9 +20,12 @@ XLA's DebugOptions, which every backend accepts and only the CPU backend reads:
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+import time
+from collections.abc import Hashable, Mapping
 
 import jax
+import jax.numpy as jnp
+import numpy as np
 
 COMPILER_OPTIONS = {
     "xla_cpu_experimental_ynn_fusion_type": "",   # no YNNPACK fusions
@@ -32,6 +36,27 @@ COMPILER_OPTIONS = {
 def jit(fun, **kwargs):
     """`jax.jit(fun, **kwargs)` compiled with `COMPILER_OPTIONS`."""
     return jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
+
+
+_PROGRAMS: dict = {}   # (key, input signature) -> compiled program
+
+
+def compile_once(key: Hashable, lower, *args):
+    """`lower(*args).compile()`, once per process for each key and each signature of args
+    (their tree structure, shapes and dtypes): later calls return the same executable.
+
+    lower: a function of the traced inputs args returning a `jax.stages.Lowered` (e.g.
+    `jit(f, static_argnames=...).lower` with the static arguments bound); key: hashable,
+    everything else that decides the program (those static arguments, a closure's constants).
+    Returns (the compiled program, its compile time in s: 0.0 when an earlier call compiled it).
+    """
+    leaves, treedef = jax.tree.flatten(args)
+    signature = (key, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
+    if signature in _PROGRAMS:
+        return _PROGRAMS[signature], 0.0
+    start = time.perf_counter()
+    _PROGRAMS[signature] = lower(*args).compile()
+    return _PROGRAMS[signature], time.perf_counter() - start
 
 
 def cache_directory(environ: Mapping[str, str], configured: str | None) -> str | None:

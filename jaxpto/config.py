@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import NamedTuple
 
 from .road import LANES
-from .validation import as_floats, check_nonnegative, check_positive, is_number
+from .validation import as_floats, as_scalar, check_nonnegative, check_positive, is_number
 
 
 # The numeric fields a gradient can flow to (`jaxpto.implicit`): the scalar parameters of the
@@ -184,6 +184,16 @@ class PlannerConfig:
         for f in dataclasses.fields(self):
             object.__setattr__(copy, f.name, values.get(f.name, getattr(self, f.name)))
         return copy
+
+    def checked_values(self, values) -> dict:
+        """values ({name: number} of `TUNABLE` fields, or None: none) as {name: float}, checked as
+        this config's own fields are: ValueError naming a field that is not tunable, a value
+        that is not a finite number, or one outside the field's range."""
+        values = {} if values is None else dict(values)
+        self.with_values(values)                             # the names: tunable fields only
+        values = {name: as_scalar(value, f"values[{name!r}]") for name, value in values.items()}
+        self.replace(**values)                               # the numbers: validated as a config's
+        return values
 
 
 @dataclass(frozen=True)

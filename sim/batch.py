@@ -24,8 +24,8 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from jaxpto.compile import jit
-from jaxpto.planner import Plan
+from jaxpto.compile import compile_once, jit
+from jaxpto.planner import Plan, PlannerPolicy
 from jaxpto.policy import Policy
 from jaxpto.precision import in_float64
 from jaxpto.sqp import FAILED
@@ -34,6 +34,7 @@ from .behaviour import BehaviourParams
 from .closed_loop import as_policy, check_dt, check_traffic_params, simulate
 from .metrics import decision_arrays, trajectory_metrics
 from .scenario import Scenario
+from .surrogate import SoftPlannerPolicy
 
 AXIS = "scenarios"
 
@@ -88,7 +89,7 @@ def _chunk(scenarios: Scenario, start: int, size: int, n: int) -> Scenario:
 @in_float64
 def run_batch(scenarios: Scenario, driver, *, chunk_size: int | None = None,
               devices=None, progress: bool = True,
-              traffic_params: BehaviourParams = BehaviourParams()) -> BatchResult:
+              traffic_params: BehaviourParams = BehaviourParams(), values=None) -> BatchResult:
     """Run every scenario of the batch (leading axis n on every leaf) in closed loop with
     `driver` (a `jaxpto.Planner` or any policy).
 
@@ -98,6 +99,11 @@ def run_batch(scenarios: Scenario, driver, *, chunk_size: int | None = None,
     scale"), 64 per device otherwise.
     devices: the devices to shard over (default: all, of every process). progress: a tqdm
     bar on process 0.
+    values: optional {name: number} of `PlannerConfig.tunable` fields that replace the
+    planner's (a planner only), as inputs of the compiled program: the results are those of
+    the planner with cfg.replace(**values) up to round-off, and a sweep over them compiles
+    once, where each changed config compiles its own program. A call with the policy, traffic
+    parameters, devices and shapes of an earlier one reuses its program (compile_s 0).
     """
     from tqdm.auto import tqdm
 
@@ -107,6 +113,9 @@ def run_batch(scenarios: Scenario, driver, *, chunk_size: int | None = None,
     policy = as_policy(driver)
     check_traffic_params(traffic_params)
     check_dt(scenarios.dt, policy.cfg)
+    values = policy.cfg.checked_values(values)
+    if values and not isinstance(policy, PlannerPolicy):
+        raise ValueError(f"values replace a planner's parameters; {policy.name} is not a planner")
     scenarios = jax.tree.map(np.asarray, scenarios)     # one copy to the host, chunks index it
     for name, leaf in (("ego", scenarios.ego), ("svs", scenarios.svs)):
         if not np.all(np.isfinite(leaf)):
@@ -119,36 +128,35 @@ def run_batch(scenarios: Scenario, driver, *, chunk_size: int | None = None,
         raise ValueError(f"chunk_size must be >= 1, got {chunk_size}")
     size = -(-min(size, n) // n_dev) * n_dev
     mesh = Mesh(np.array(devices), (AXIS,))
-    sharding = NamedSharding(mesh, PartitionSpec(AXIS))
 
-    def one(scenario):
-        return episode_summary(scenario, policy, traffic_params)
-
-    def device_share(scenarios):
+    def device_share(scenarios, values):
         """The device's share of the chunk. One scenario is run unbatched: under a vmap, even
         of size 1, the planner's batch-level conds (`jaxpto.batching`) become selects."""
+        driving = SoftPlannerPolicy(policy, values, temperature=0.0) if values else policy
+        one = lambda scenario: episode_summary(scenario, driving, traffic_params)
         if size // n_dev > 1:
             return jax.vmap(one)(scenarios)
         return jax.tree.map(lambda a: a[None], one(jax.tree.map(lambda a: a[0], scenarios)))
 
-    program = jit(jax.shard_map(device_share, mesh=mesh, in_specs=PartitionSpec(AXIS),
+    program = jit(jax.shard_map(device_share, mesh=mesh, in_specs=(PartitionSpec(AXIS), PartitionSpec()),
                                 out_specs=PartitionSpec(AXIS), check_vma=False))
 
-    def to_devices(host_chunk):
-        return jax.tree.map(lambda a: jax.make_array_from_callback(a.shape, sharding, lambda i: a[i]),
-                            host_chunk)
+    def to_devices(host_tree, spec):
+        sharding = NamedSharding(mesh, spec)
+        return jax.tree.map(lambda a: jax.make_array_from_callback(np.shape(a), sharding, lambda i: a[i]),
+                            host_tree)
 
-    start = time.perf_counter()
-    compiled = program.lower(to_devices(_chunk(scenarios, 0, size, n))).compile()
-    compile_s = time.perf_counter() - start
+    values = to_devices({name: np.asarray(v, np.float64) for name, v in values.items()}, PartitionSpec())
+    compiled, compile_s = compile_once(("run_batch", policy, traffic_params, tuple(devices)), program.lower,
+                                       to_devices(_chunk(scenarios, 0, size, n), PartitionSpec(AXIS)), values)
     results = []
     wall = 0.0
     with tqdm(total=n, unit="episode", disable=not progress or jax.process_index() != 0,
               desc=f"{policy.name} x{n}") as bar:
         for first in range(0, n, size):
-            chunk = to_devices(_chunk(scenarios, first, size, n))
+            chunk = to_devices(_chunk(scenarios, first, size, n), PartitionSpec(AXIS))
             start = time.perf_counter()
-            out = jax.block_until_ready(compiled(chunk))
+            out = jax.block_until_ready(compiled(chunk, values))
             out = multihost_utils.process_allgather(out, tiled=True)
             wall += time.perf_counter() - start
             results.append({k: np.asarray(v)[:n - first] for k, v in out.items()})

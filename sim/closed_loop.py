@@ -19,7 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import jaxpto
-from jaxpto.compile import jit
+from jaxpto.compile import compile_once, jit
 from jaxpto.config import PlannerConfig
 from jaxpto.model import rk4_step
 from jaxpto.policy import Policy
@@ -78,22 +78,6 @@ _simulate_jit = jit(simulate, static_argnames=("policy", "traffic_params"))
 # any policy's step, compiled once per policy and shapes: called from Python at every control
 # step (the T_solve timing here, the highway-env adapter's episodes in `sim.highway`)
 policy_step = jit(lambda policy, state, ego, svs, valid=None: policy.step(state, ego, svs, valid), static_argnums=0)
-_compiled: dict = {}   # (static args, shapes) -> compiled episode, so reruns skip compilation
-
-
-def _compile(args: tuple, policy: Policy, traffic_params: BehaviourParams):
-    """The compiled episode for these arguments' shapes and the static arguments, and its
-    compile time (s). args: (scenario, policy_state)."""
-    leaves, treedef = jax.tree.flatten(args)
-    key = (policy, traffic_params, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
-    if key in _compiled:
-        return _compiled[key], 0.0
-    start = time.perf_counter()
-    _compiled[key] = _simulate_jit.lower(args[0], policy=policy, traffic_params=traffic_params,
-                                         policy_state=args[1]).compile()
-    return _compiled[key], time.perf_counter() - start
-
-
 @dataclasses.dataclass(frozen=True)
 class EpisodeLog:
     """One episode (K steps, n SVs), as numpy arrays.
@@ -182,7 +166,9 @@ def run_episode(scenario: Scenario, driver, *, time_steps: bool = True,
         raise ValueError("run_episode runs one scenario; vmap `simulate` for a batch")
     # the initial state outside the program, as a car computes it before its first step
     args = (scenario, policy.init(scenario.ego, scenario.svs))
-    compiled, compile_s = _compile(args, policy, traffic_params)
+    lower = lambda scenario, state: _simulate_jit.lower(scenario, policy=policy, traffic_params=traffic_params,
+                                                        policy_state=state)
+    compiled, compile_s = compile_once((policy, traffic_params), lower, *args)
     start = time.perf_counter()
     rollout = jax.block_until_ready(compiled(args[0], policy_state=args[1]))
     wall_s = time.perf_counter() - start

@@ -132,7 +132,11 @@ def main(argv=None) -> int:
             same, summaries[(label, args.behaviour)], episodes[label] = done[cfg]
             print(f"[{label.upper()}] held out: the same config as {same}")
             continue
-        batch = run_batch(held_out, jaxpto.Planner(cfg, args.planner), progress=not args.no_progress)
+        tuned_values = {n: getattr(cfg, n) for n in args.params}
+        if cfg == start_cfg.replace(**tuned_values):    # the start's program, with other values
+            batch = run_batch(held_out, policy, values=tuned_values, progress=not args.no_progress)
+        else:
+            batch = run_batch(held_out, jaxpto.Planner(cfg, args.planner), progress=not args.no_progress)
         summaries[(label, args.behaviour)] = summarise(batch.metrics)
         episodes[label] = {k: v.tolist() for k, v in batch.metrics.items()}
         done[cfg] = name, summaries[(label, args.behaviour)], episodes[label]

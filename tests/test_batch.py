@@ -53,6 +53,22 @@ def test_chunking_does_not_change_results(batch, scenarios, planner):
         np.testing.assert_allclose(whole.metrics[name], batch.metrics[name], rtol=1e-9, atol=1e-9)
 
 
+def test_values_are_inputs_of_one_program(batch, scenarios, planner):
+    """values={"safety_lambda": lam} runs the planner of cfg.replace(safety_lambda=lam): from
+    the paper's lambda = 5, values of 5e5 give the fixture's planner's episodes (lambda = 5e5
+    in its config); a second value runs in the same program, and the weight takes effect."""
+    paper = jaxpto.Planner(planner.cfg.replace(safety_lambda=5.0), "pto3")
+    run = lambda lam: run_batch(scenarios, paper, chunk_size=2, progress=False, values={"safety_lambda": lam})
+    swept = run(5e5)
+    for name in batch.metrics:
+        np.testing.assert_allclose(swept.metrics[name], batch.metrics[name], rtol=1e-6, atol=1e-6, err_msg=name)
+    weak = run(5.0)
+    assert swept.compile_s > 0 and weak.compile_s == 0.0
+    # the smaller weight lets the EV closer to the SVs (a smaller least barrier value S_min)
+    assert np.all(weak.metrics["S_min"] <= swept.metrics["S_min"] + 1e-6)
+    assert np.any(weak.metrics["S_min"] < swept.metrics["S_min"] - 0.05)
+
+
 def test_bad_input(planner, scenarios):
     with pytest.raises(ValueError, match="batched"):
         run_batch(sim.paper_scenario(), planner)
@@ -60,6 +76,12 @@ def test_bad_input(planner, scenarios):
         run_batch(scenarios, "pto3")
     with pytest.raises(ValueError, match="chunk_size"):
         run_batch(scenarios, planner, chunk_size=0)
+    with pytest.raises(ValueError, match="not tunable"):
+        run_batch(scenarios, planner, values={"horizon": 10})
+    with pytest.raises(ValueError, match="safety_lambda"):
+        run_batch(scenarios, planner, values={"safety_lambda": float("nan")})
+    with pytest.raises(ValueError, match="not a planner"):
+        run_batch(scenarios, sim.driver("idm-mobil", planner.cfg), values={"safety_lambda": 1.0})
     nan = jax.tree.map(np.array, scenarios)           # numpy copies of the leaves
     nan.ego[1, 3] = np.nan
     with pytest.raises(ValueError, match="NaN"):
