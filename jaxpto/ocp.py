@@ -115,20 +115,18 @@ def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, ini
         raise ValueError(f"cfg must be a PlannerConfig, got {type(cfg).__name__}")
     if not isinstance(options, SolverOptions):
         raise ValueError(f"options must be a SolverOptions, got {type(options).__name__}")
-    values = {} if values is None else dict(values)
-    cfg.with_values(values)                              # the names: tunable fields only
-    values = {name: as_scalar(value, f"values[{name!r}]") for name, value in values.items()}
-    changed = cfg.replace(**values)                      # the numbers: validated as a config's
+    values = cfg.checked_values(values)
+    changed = cfg.replace(**values)
     N = cfg.horizon
     x0 = as_array(x0, (NX,), "x0")
     svs = as_array(svs, (None, 4), "svs")
     y_goal = as_scalar(y_goal, "y_goal")
     v_ref = changed.v_goal if v_ref is None else as_scalar(v_ref, "v_ref")
     candidate_sets.resolve([(y_goal, v_ref)], changed)   # the goal on the road, v_ref within bounds
-    if valid is not None:
-        valid = np.asarray(valid, bool)
-        if valid.shape != (svs.shape[0],):
-            raise ValueError(f"valid must have shape ({svs.shape[0]},), got {valid.shape}")
+    # every row real unless said otherwise: one program for calls with and without valid
+    valid = np.ones(svs.shape[0], bool) if valid is None else np.asarray(valid, bool)
+    if valid.shape != (svs.shape[0],):
+        raise ValueError(f"valid must have shape ({svs.shape[0]},), got {valid.shape}")
     xs = us = None
     if init is not None:
         if len(init) != 2:

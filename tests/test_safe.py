@@ -4,6 +4,9 @@ constraint's geometry against an independent footprint test, the fail-safe, and 
 loop in the paper's scenario (no contact; every chosen plan clear of every prediction)."""
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -274,6 +277,44 @@ def test_fail_safe_engages_when_no_plan_is_admissible(pto3):
     assert float(plan.u0[0]) == pytest.approx(CFG.a_emergency)
     assert bool(plan.fail_safe_clear)      # 15^2 / 12 = 18.75 m < 30 - 5.6 m
     assert float(plan.fail_safe_x[-1, 3]) == pytest.approx(0.0, abs=1e-9)
+
+
+# two safe PTO3 steps (a cold one, then a warm-started one) from 15 m/s among three SVs,
+# one per lane, the one in the EV's lane 8 m/s slower (the fail-safe test's program: 3 rows)
+LEVEL_X0 = [0.0, -6.0, 0.0, 15.0, 0.0]
+LEVEL_SVS = [[-10.0, -10.0, 9.5, 0.0], [30.0, -6.0, 7.0, 0.0], [12.0, -2.0, 12.0, 0.0]]
+LEVEL_STEPS = f"""
+import sys
+import numpy as np
+import jaxpto
+x0, svs = np.array({LEVEL_X0}), np.array({LEVEL_SVS})
+planner = jaxpto.Planner(jaxpto.PlannerConfig(), "pto3")
+memory, plans = planner.init(x0), []
+for _ in range(2):
+    plan, memory = planner.step(memory, x0, svs)
+    plans.append(np.asarray(plan.x))
+np.save(sys.argv[1], np.stack(plans))
+"""
+
+
+def test_the_users_optimisation_level_plans_as_the_suites(pto3, tmp_path):
+    """tests/conftest.py compiles the suite at LLVM level 1; a user's programs compile at XLA's
+    default, 3. The planning steps of LEVEL_STEPS give the same plans in this process (level
+    1) and in a fresh one at level 3, to round-off."""
+    x0, svs = np.array(LEVEL_X0), np.array(LEVEL_SVS)
+    memory, here = pto3.init(x0), []
+    for _ in range(2):
+        plan, memory = pto3.step(memory, x0, svs)
+        here.append(np.asarray(plan.x))
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith("--xla_backend_optimization_level")]
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env["XLA_FLAGS"] = " ".join(flags + ["--xla_backend_optimization_level=3"])
+    out = subprocess.run([sys.executable, "-c", LEVEL_STEPS, str(tmp_path / "level3.npy")], capture_output=True,
+                         text=True, timeout=600, env=env)
+    assert out.returncode == 0, out.stderr[-2000:]
+    level3 = np.load(tmp_path / "level3.npy")
+    assert level3.shape == (2, 3, CFG.horizon + 1, 5)
+    np.testing.assert_allclose(level3, np.stack(here), rtol=1e-7, atol=1e-7)
 
 
 @pytest.fixture(scope="module")
