@@ -15,7 +15,9 @@ from jaxpto.costs import OCPParams
 from jaxpto.line_search import MeritTerms
 from jaxpto.model import predict_svs
 from jaxpto.qp_step import QP_NOT_SOLVED, QP_SOLVED, QP_SOLVED_BY_FALLBACK, qp_step
+from jaxpto.ocp import ocp_params
 from random_qps import ipopt_qp, kkt_residuals, random_qp
+from reference_ipopt import default_params, ocp_cost, rk4_step, rollout, separation_g
 
 step = jax.jit(qp_step, static_argnames=("opts",))
 CAPPED = jaxpto.SolverOptions(qp_active_set_iter=2, qp_max_iter=60, qp_tol=1e-10)
@@ -179,3 +181,46 @@ def test_merit_slope_is_the_directional_derivative():
     slope, difference = slope_and_difference(xs, us)
     assert float(slope) < 0.0                                        # a descent direction
     assert float(difference) == pytest.approx(float(slope), rel=1e-3)
+
+
+# --------------------------------------------------------------------------- merit terms
+@pytest.mark.parametrize("preset", ["reproduction", "default"])
+def test_merit_terms_are_the_reference_sums(preset):
+    """`merit_terms` at a point that violates the dynamics, the state bounds and, in the safe
+    formulation, the separation: J is the numpy reference's J (SPEC §4), the defect terms the
+    sum and maximum of |F(x_k, u_k) - x_{k+1}| (the reference's RK4), the bound terms those of
+    the state-bound violations on x_1..x_N, and the separation terms those of max(0, -g) over
+    x_1..x_N and the SVs the OCP keeps apart (the reference's g)."""
+    cfg = jaxpto.PlannerConfig.reproduction(horizon=20) if preset == "reproduction" else jaxpto.PlannerConfig(horizon=20)
+    ref = default_params("default", horizon=20)                  # lambda = 5e5, as both presets
+    rng = np.random.default_rng(3)
+    x0 = np.array([0.0, -2.5, 0.05, 14.0, 0.1])
+    svs = np.array([[12.0, -2.0, 9.0, 0.0], [5.0, -6.0, 13.0, 0.0], [-15.0, -2.0, 15.0, 0.0]])
+    us = rng.uniform([-1.0, -1.0], [2.5, 1.0], size=(cfg.horizon, 2))
+    xs = rollout(ref, x0, us) + 0.05 * rng.normal(size=(cfg.horizon + 1, 5))
+    xs[0] = x0
+    xs[8:12, 1] = -1.2                                          # above py_max = -1.5
+    params = ocp_params(jnp.asarray(x0), jnp.asarray(svs), -2.0, 15.0, cfg)
+    terms = sqp.merit_terms(jnp.asarray(xs), jnp.asarray(us), params, cfg, sqp.Bounds.of(cfg))
+
+    mask = np.asarray(params.mask)
+    perceived = np.asarray(params.svs[0])                       # the perceived SVs at t = 0
+    assert float(terms.cost) == pytest.approx(ocp_cost(ref, xs, us, perceived, mask, -2.0, 15.0), rel=1e-10)
+    defects = np.abs(np.stack([rk4_step(ref, xs[k], us[k]) for k in range(cfg.horizon)]) - xs[1:])
+    lower = np.array([-np.inf, cfg.py_min, -cfg.theta_max, cfg.v_min, -cfg.omega_max])
+    upper = np.array([np.inf, cfg.py_max, cfg.theta_max, cfg.v_max, cfg.omega_max])
+    violation = np.maximum(lower - xs[1:], 0.0) + np.maximum(xs[1:] - upper, 0.0)
+    assert violation.max() > 0.2 and defects.max() > 0.01
+    np.testing.assert_allclose([terms.defect_sum, terms.defect_max], [defects.sum(), defects.max()], rtol=1e-12)
+    np.testing.assert_allclose([terms.violation_sum, terms.violation_max], [violation.sum(), violation.max()],
+                               rtol=1e-12)
+    if not cfg.safe:
+        assert terms.separation_sum is None
+        return
+    sep = params.separation
+    g = np.array([[separation_g(ref, xs[k], np.asarray(sep.svs[k, i]), int(sep.side[i]), np)
+                   for i in np.flatnonzero(np.asarray(sep.mask))] for k in range(1, cfg.horizon + 1)])
+    shortfall = np.maximum(-g, 0.0)
+    assert shortfall.max() > 0.1
+    np.testing.assert_allclose([terms.separation_sum, terms.separation_max], [shortfall.sum(), shortfall.max()],
+                               rtol=1e-9)
