@@ -17,6 +17,15 @@ LENGTH = 5.6   # m, every vehicle (SPEC §2, §3)
 WIDTH = 2.0    # m
 
 
+def half_extents(theta, length: float = LENGTH, width: float = WIDTH, abs=jnp.abs):
+    """Half the extents along the road (x) and across it (y) of a length x width rectangle at
+    heading theta (rad): (L/2 |cos theta| + W/2 |sin theta|, L/2 |sin theta| + W/2 |cos theta|),
+    each of theta's shape (m). abs: the absolute value (a smooth one where it is
+    differentiated)."""
+    c, s = abs(jnp.cos(theta)), abs(jnp.sin(theta))
+    return 0.5 * length * c + 0.5 * width * s, 0.5 * length * s + 0.5 * width * c
+
+
 def footprint_corners(px, py, theta, length: float = LENGTH, width: float = WIDTH):
     """Corners of a length x width rectangle centred on (px, py), heading theta (rad).
 
@@ -47,8 +56,9 @@ def footprints_overlap(ego_state, svs, length: float = LENGTH, width: float = WI
     hl, hw = 0.5 * length, 0.5 * width            # EV half extents
     sl, sw = 0.5 * sv_length, 0.5 * sv_width      # SV half extents
     # |centre offset projected on the axis| < sum of the two half projections, per axis
-    on_x = jnp.abs(dx) < (hl * c + hw * s) + sl
-    on_y = jnp.abs(dy) < (hl * s + hw * c) + sw
+    ex, ey = half_extents(ego_state[2], length, width)
+    on_x = jnp.abs(dx) < ex + sl
+    on_y = jnp.abs(dy) < ey + sw
     on_heading = jnp.abs(dx * cos + dy * sin) < hl + (sl * c + sw * s)
     on_normal = jnp.abs(-dx * sin + dy * cos) < hw + (sl * s + sw * c)
     return on_x & on_y & on_heading & on_normal

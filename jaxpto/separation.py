@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from .config import PlannerConfig
-from .geometry import LENGTH, WIDTH
+from .geometry import LENGTH, WIDTH, half_extents
 from .model import PX, PY, THETA, V, predict_svs
 from .perception import perceive_lanes
 
@@ -70,9 +70,9 @@ def separation(x, sv, side, cfg: PlannerConfig):
     """g >= 0 (dimensionless, above) of the EV state x (..., 5) against the SV sv (..., 4) on
     `side` (...) (+1 ahead, -1 behind in another lane, 0 behind in the EV's lane); broadcast."""
     theta = x[..., THETA]
-    c, s = _abs(jnp.cos(theta)), _abs(jnp.sin(theta))
-    A = 0.5 * LENGTH * c + 0.5 * WIDTH * s + 0.5 * LENGTH + cfg.separation_margin
-    B = 0.5 * LENGTH * s + 0.5 * WIDTH * c + 0.5 * WIDTH + cfg.separation_margin
+    ex, ey = half_extents(theta, abs=_abs)
+    A = ex + 0.5 * LENGTH + cfg.separation_margin
+    B = ey + 0.5 * WIDTH + cfg.separation_margin
     v_ev, v_sv = x[..., V] * jnp.cos(theta), sv[..., 2]
     gap = jnp.where(side > 0, rss_gap(v_ev, v_sv, cfg), jnp.where(side < 0, rss_gap(v_sv, v_ev, cfg), 0.0))
     centre = jnp.where(side > 0, -0.5 * gap, 0.5 * gap)

@@ -30,7 +30,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from jaxpto.geometry import LENGTH, WIDTH, footprints_overlap
+from jaxpto.geometry import LENGTH, WIDTH, footprints_overlap, half_extents
 from jaxpto.validation import check_nonnegative, check_positive
 
 
@@ -65,15 +65,9 @@ class Contacts(NamedTuple):
         return self.begins & ~self.ev_at_fault
 
 
-def _extents(theta, p: ResponsibilityParams):
-    """The EV's half-extents along and across the road at heading theta."""
-    c, s = jnp.abs(jnp.cos(theta)), jnp.abs(jnp.sin(theta))
-    return 0.5 * p.length * c + 0.5 * p.width * s, 0.5 * p.length * s + 0.5 * p.width * c
-
-
 def _lateral_gap(ego, sv, p: ResponsibilityParams):
     """|py - oy| minus the two half-widths across the road (< 0: they overlap across it)."""
-    return jnp.abs(ego[..., 1] - sv[..., 1]) - _extents(ego[..., 2], p)[1] - 0.5 * p.width
+    return jnp.abs(ego[..., 1] - sv[..., 1]) - half_extents(ego[..., 2], p.length, p.width)[1] - 0.5 * p.width
 
 
 def _ev_moved_more(ego_before, ego_now, sv_before, sv_now, p: ResponsibilityParams):
@@ -114,7 +108,7 @@ def ev_responsible(ego, svs, dt: float, p: ResponsibilityParams = Responsibility
     ego_at, sv_at = ego[at], svs[at, rows]                                        # states at the entry
     ev_ahead_at = ego_at[..., 0] > sv_at[..., 0]
     v_ev, v_sv = ego_at[..., 3] * jnp.cos(ego_at[..., 2]), sv_at[..., 2]
-    gap_at = jnp.abs(ego_at[..., 0] - sv_at[..., 0]) - _extents(ego_at[..., 2], p)[0] - 0.5 * p.length
+    gap_at = jnp.abs(ego_at[..., 0] - sv_at[..., 0]) - half_extents(ego_at[..., 2], p.length, p.width)[0] - 0.5 * p.length
     rear_v, front_v = jnp.where(ev_ahead_at, v_sv, v_ev), jnp.where(ev_ahead_at, v_ev, v_sv)
     too_close = gap_at < rss_distance(rear_v, front_v, p)
     recent = (last > 0) & ((steps - last) * dt <= p.cut_in_window)

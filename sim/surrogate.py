@@ -27,7 +27,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxpto.decision import choice_weights
-from jaxpto.geometry import LENGTH, WIDTH
+from jaxpto.geometry import LENGTH, WIDTH, half_extents
 from jaxpto.planner import PlannerPolicy, plan_step
 from jaxpto.model import A, OMEGA_DOT, PX, V
 
@@ -70,9 +70,8 @@ def soft_overlap(ego_state, svs, softness: float = SOFTNESS):
     they do not, so an approach has a gradient before the contact.
     """
     dx, dy = svs[:, 0] - ego_state[0], svs[:, 1] - ego_state[1]
-    c, s = jnp.abs(jnp.cos(ego_state[2])), jnp.abs(jnp.sin(ego_state[2]))
-    reach_x = 0.5 * (LENGTH * c + WIDTH * s) + 0.5 * LENGTH
-    reach_y = 0.5 * (LENGTH * s + WIDTH * c) + 0.5 * WIDTH
+    ex, ey = half_extents(ego_state[2])
+    reach_x, reach_y = ex + 0.5 * LENGTH, ey + 0.5 * WIDTH
     depth = lambda d: softness * jax.nn.softplus(d / softness)
     return depth(reach_x - jnp.abs(dx)) * depth(reach_y - jnp.abs(dy))
 
