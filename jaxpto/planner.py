@@ -238,17 +238,20 @@ class Planner:
         x0 = as_array(x0, (NX,), "x0")
         return self.policy().init(x0)
 
-    def step_fn(self, memory: PlannerMemory, x, svs, valid=None):
+    def step_fn(self, memory: PlannerMemory, x, svs, valid=None, values=None):
         """The planning step as a pure function (no validation), for jit/scan/vmap; it needs
         JAX's 64-bit mode (`jaxpto.precision`)."""
-        return plan_step(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid)
+        return plan_step(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid, values)
 
     @in_float64
-    def step(self, memory: PlannerMemory, x, svs, valid=None):
+    def step(self, memory: PlannerMemory, x, svs, valid=None, values=None):
         """Plan from the EV state x (5,) among the SVs svs (n, 4) [ox, oy, vx, vy].
 
         valid: optional (n,) bool marking real rows (pad svs to a fixed n to avoid
-        recompiling when the number of vehicles changes). Returns (Plan, PlannerMemory).
+        recompiling when the number of vehicles changes). values: optional {name: number}
+        of `PlannerConfig.tunable` fields that replace the config's, as inputs of the
+        compiled step: a sweep over them compiles once, and the plan is that of
+        cfg.replace(**values) up to round-off. Returns (Plan, PlannerMemory).
         """
         x = as_array(x, (NX,), "x")
         svs = as_array(svs, (None, 4), "svs")
@@ -257,7 +260,9 @@ class Planner:
             valid = np.asarray(valid, bool)
             if valid.shape != (svs.shape[0],):
                 raise ValueError(f"valid must have shape ({svs.shape[0]},), got {valid.shape}")
-        return _plan_step_jit(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid)
+        values = self.cfg.checked_values(values)
+        return _plan_step_jit(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid,
+                              values or None)
 
     def _check_memory(self, memory) -> None:
         if not isinstance(memory, PlannerMemory):

@@ -124,6 +124,26 @@ def test_default_options_follow_the_formulation_and_the_backend(monkeypatch):
     assert jaxpto.Planner(safe, "pto3").options == planner_module.PLANNER_OPTIONS
 
 
+def test_values_replace_the_config_in_one_compiled_step(pto3, first_step):
+    """step(values={"safety_lambda": 5e5}) from the paper's lambda = 5 plans as the fixture's
+    planner (lambda = 5e5 in its config); another value runs in the same program and brings
+    the plans closer to the SVs; values are checked as a config's fields."""
+    paper = jaxpto.Planner(pto3.cfg.replace(safety_lambda=5.0), "pto3")
+    memory = paper.init(X0)
+    swept, _ = paper.step(memory, X0, SVS, values={"safety_lambda": 5e5})
+    compiled = planner_module._plan_step_jit._cache_size()
+    weak, _ = paper.step(memory, X0, SVS, values={"safety_lambda": 5.0})
+    assert planner_module._plan_step_jit._cache_size() == compiled
+    plan = first_step[0]
+    np.testing.assert_allclose(swept.x, plan.x, rtol=1e-8, atol=1e-8)
+    assert int(swept.choice) == int(plan.choice)
+    assert np.all(weak.min_h <= swept.min_h + 1e-9) and np.any(weak.min_h < swept.min_h - 1e-3)
+    with pytest.raises(ValueError, match="not tunable"):
+        paper.step(memory, X0, SVS, values={"horizon": 10})
+    with pytest.raises(ValueError, match="safety_lambda"):
+        paper.step(memory, X0, SVS, values={"safety_lambda": -1.0})
+
+
 def test_real_time_mode_does_one_iteration():
     rti = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto1", options=jaxpto.SolverOptions.real_time())
     plan, _ = rti.step(rti.init(X0), X0, SVS)
