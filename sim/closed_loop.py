@@ -78,6 +78,8 @@ _simulate_jit = jit(simulate, static_argnames=("policy", "traffic_params"))
 # any policy's step, compiled once per policy and shapes: called from Python at every control
 # step (the T_solve timing here, the highway-env adapter's episodes in `sim.highway`)
 policy_step = jit(lambda policy, state, ego, svs, valid=None: policy.step(state, ego, svs, valid), static_argnums=0)
+
+
 @dataclasses.dataclass(frozen=True)
 class EpisodeLog:
     """One episode (K steps, n SVs), as numpy arrays.
