@@ -42,9 +42,9 @@ if _EMITTERS not in os.environ.get("XLA_FLAGS", ""):
 # this level. A level named in XLA_FLAGS by the caller is kept:
 # XLA_FLAGS=--xla_backend_optimization_level=3 runs the suite on the users' programs, and
 # tests/test_safe.py checks that two safe planning steps come out the same at both levels.
-_OPT_LEVEL = "--xla_backend_optimization_level"
-if _OPT_LEVEL not in os.environ["XLA_FLAGS"]:
-    os.environ["XLA_FLAGS"] = f"{os.environ['XLA_FLAGS']} {_OPT_LEVEL}=1"
+OPT_LEVEL_FLAG = "--xla_backend_optimization_level"
+if OPT_LEVEL_FLAG not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] = f"{os.environ['XLA_FLAGS']} {OPT_LEVEL_FLAG}=1"
 
 import jax  # noqa: E402  (after the environment is set)
 import pytest  # noqa: E402

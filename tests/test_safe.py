@@ -17,6 +17,7 @@ from hypothesis import strategies as st
 
 import jaxpto
 import sim
+from conftest import OPT_LEVEL_FLAG
 from jaxpto import sqp
 from jaxpto.perception import perceive_lanes
 from jaxpto.separation import separation
@@ -306,9 +307,9 @@ def test_the_users_optimisation_level_plans_as_the_suites(pto3, tmp_path):
     for _ in range(2):
         plan, memory = pto3.step(memory, x0, svs)
         here.append(np.asarray(plan.x))
-    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith("--xla_backend_optimization_level")]
+    flags = [f for f in os.environ.get("XLA_FLAGS", "").split() if not f.startswith(OPT_LEVEL_FLAG)]
     env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
-    env["XLA_FLAGS"] = " ".join(flags + ["--xla_backend_optimization_level=3"])
+    env["XLA_FLAGS"] = " ".join(flags + [f"{OPT_LEVEL_FLAG}=3"])
     out = subprocess.run([sys.executable, "-c", LEVEL_STEPS, str(tmp_path / "level3.npy")], capture_output=True,
                          text=True, timeout=600, env=env)
     assert out.returncode == 0, out.stderr[-2000:]
