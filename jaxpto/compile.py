@@ -38,12 +38,14 @@ def jit(fun, **kwargs):
     return jax.jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
 
 
-_PROGRAMS: dict = {}   # (key, input signature) -> compiled program
+_PROGRAMS: dict = {}   # (key, input signature) -> compiled program, oldest first
+KEPT_PROGRAMS = 32     # compile_once keeps the most recent ones (a sweep over configs compiles many)
 
 
 def compile_once(key: Hashable, lower, *args):
     """`lower(*args).compile()`, once per process for each key and each signature of args
-    (their tree structure, shapes and dtypes): later calls return the same executable.
+    (their tree structure, shapes and dtypes): later calls return the same executable (of the
+    KEPT_PROGRAMS most recently compiled or used).
 
     lower: a function of the traced inputs args returning a `jax.stages.Lowered` (e.g.
     `jit(f, static_argnames=...).lower` with the static arguments bound); key: hashable,
@@ -53,10 +55,15 @@ def compile_once(key: Hashable, lower, *args):
     leaves, treedef = jax.tree.flatten(args)
     signature = (key, treedef, tuple((np.shape(a), str(jnp.result_type(a))) for a in leaves))
     if signature in _PROGRAMS:
+        _PROGRAMS[signature] = _PROGRAMS.pop(signature)              # the most recent again
         return _PROGRAMS[signature], 0.0
     start = time.perf_counter()
-    _PROGRAMS[signature] = lower(*args).compile()
-    return _PROGRAMS[signature], time.perf_counter() - start
+    compiled = lower(*args).compile()
+    compile_s = time.perf_counter() - start
+    _PROGRAMS[signature] = compiled
+    while len(_PROGRAMS) > KEPT_PROGRAMS:
+        del _PROGRAMS[next(iter(_PROGRAMS))]
+    return compiled, compile_s
 
 
 def cache_directory(environ: Mapping[str, str], configured: str | None) -> str | None:

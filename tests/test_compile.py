@@ -1,5 +1,6 @@
 """jaxpto/compile.py's persistent cache of the command-line tools: where it is, how to turn it
-off, and that a process using it leaves its programs there for the next one. (That the
+off, and that a process using it leaves its programs there for the next one; `compile_once`'s
+in-process reuse. (That the
 programs plan the same at the users' LLVM optimisation level as at the suite's:
 tests/test_safe.py, which has the program compiled.)"""
 
@@ -8,6 +9,9 @@ import subprocess
 import sys
 import textwrap
 
+import jax.numpy as jnp
+
+from jaxpto import compile as compile_module
 from jaxpto.compile import cache_directory
 
 
@@ -40,3 +44,24 @@ def test_a_process_leaves_its_programs_for_the_next(tmp_path):
         assert out.returncode == 0, out.stderr[-2000:]
         assert out.stdout.split()[-1] == expected
     assert cache.is_dir() and any(cache.iterdir())
+
+
+def test_compile_once_compiles_each_program_once_and_keeps_the_most_recent(monkeypatch):
+    lowered = []
+
+    def lower(x):
+        lowered.append(x.shape)
+        return compile_module.jit(lambda x: 2.0 * x).lower(x)
+
+    monkeypatch.setattr(compile_module, "_PROGRAMS", {})
+    monkeypatch.setattr(compile_module, "KEPT_PROGRAMS", 2)
+    first, seconds = compile_module.compile_once("double", lower, jnp.ones(3))
+    again, no_time = compile_module.compile_once("double", lower, jnp.zeros(3))       # same shape: reused
+    assert again is first and no_time == 0.0 and seconds > 0.0 and lowered == [(3,)]
+    assert list(first(jnp.arange(3.0))) == [0.0, 2.0, 4.0]
+    compile_module.compile_once("double", lower, jnp.ones(4))                          # another shape
+    compile_module.compile_once("other key", lower, jnp.ones(3))                       # another key
+    assert lowered == [(3,), (4,), (3,)]
+    compile_module.compile_once("double", lower, jnp.ones(4))                          # kept (recent)
+    compile_module.compile_once("double", lower, jnp.ones(3))                          # evicted: again
+    assert lowered == [(3,), (4,), (3,), (3,)]
