@@ -1,8 +1,7 @@
-"""jaxpto/compile.py's persistent cache of the command-line tools: where it is, how to turn it
-off, and that a process using it leaves its programs there for the next one; `compile_once`'s
-in-process reuse. (That the
-programs plan the same at the users' LLVM optimisation level as at the suite's:
-tests/test_safe.py, which has the program compiled.)"""
+"""jaxpto/compile.py: the persistent cache of the command-line tools (where it is, how to turn
+it off, and that a process using it leaves its programs there for the next one), and
+`compile_once`'s reuse within a process. (That the programs plan the same at the users' LLVM
+optimisation level as at the suite's: tests/test_safe.py, which has the program compiled.)"""
 
 import os
 import subprocess
