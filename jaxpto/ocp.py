@@ -24,7 +24,7 @@ from .model import NU, NX, predict_svs
 from .perception import perceive
 from .precision import in_float64
 from .separation import separation_svs
-from .validation import as_array, as_scalar
+from .validation import as_array, as_mask, as_scalar
 
 
 class OCPSolution(NamedTuple):
@@ -124,9 +124,7 @@ def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, ini
     v_ref = changed.v_goal if v_ref is None else as_scalar(v_ref, "v_ref")
     candidate_sets.resolve([(y_goal, v_ref)], changed)   # the goal on the road, v_ref within bounds
     # every row real unless said otherwise: one program for calls with and without valid
-    valid = np.ones(svs.shape[0], bool) if valid is None else np.asarray(valid, bool)
-    if valid.shape != (svs.shape[0],):
-        raise ValueError(f"valid must have shape ({svs.shape[0]},), got {valid.shape}")
+    valid = as_mask(np.ones(svs.shape[0], bool) if valid is None else valid, svs.shape[0], "valid")
     xs = us = None
     if init is not None:
         if len(init) != 2:

@@ -30,7 +30,7 @@ from .precision import in_float64
 from .qp import StageVectors, zero_multipliers
 from .separation import n_separated, separation_svs
 from .road import nearest_lane_centre
-from .validation import as_array
+from .validation import as_array, as_mask
 
 # The planner's default: warm-started SQP capped at five iterations per control step, QPs to
 # 1e-8 by the active-set method warm-started from the previous multipliers (its fallback, the
@@ -257,9 +257,7 @@ class Planner:
         svs = as_array(svs, (None, 4), "svs")
         self._check_memory(memory)
         if valid is not None:
-            valid = np.asarray(valid, bool)
-            if valid.shape != (svs.shape[0],):
-                raise ValueError(f"valid must have shape ({svs.shape[0]},), got {valid.shape}")
+            valid = as_mask(valid, svs.shape[0], "valid")
         values = self.cfg.checked_values(values)
         return _plan_step_jit(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid,
                               values or None)

@@ -21,6 +21,14 @@ def as_array(value, shape: tuple, name: str) -> np.ndarray:
     return array
 
 
+def as_mask(value, n: int, name: str) -> np.ndarray:
+    """value as an (n,) bool array; ValueError naming it if its shape is not (n,)."""
+    mask = np.asarray(value, bool)
+    if mask.shape != (n,):
+        raise ValueError(f"{name} must have shape ({n},), got {mask.shape}")
+    return mask
+
+
 def as_scalar(value, name: str) -> float:
     return float(as_array(value, (), name))
 
