@@ -10,7 +10,7 @@ start and the previous goal) is a pytree.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Mapping, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -186,7 +186,42 @@ class PlannerPolicy:
         return cold_memory(ego, jnp.asarray(self.targets), nearest_lane_centre(ego[1], self.cfg.lanes), self.cfg)
 
     def step(self, memory: PlannerMemory, ego, svs, valid=None):
-        plan, memory = plan_step(memory, ego, svs, jnp.asarray(self.targets), self.cfg, self.options, valid)
+        plan, memory = self.plan(memory, ego, svs, valid)
+        return plan.u0, memory, plan
+
+    def plan(self, memory: PlannerMemory, ego, svs, valid=None, values=None):
+        """`plan_step` with this policy's candidates, config and options: (Plan, PlannerMemory)."""
+        return plan_step(memory, ego, svs, jnp.asarray(self.targets), self.cfg, self.options, valid, values)
+
+    def with_values(self, values: Mapping) -> "ValuedPlannerPolicy":
+        """This policy with the `PlannerConfig.tunable` fields in values {name: scalar}
+        replacing the config's, as inputs (traced ones included) rather than constants."""
+        return ValuedPlannerPolicy(self, values)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class ValuedPlannerPolicy:
+    """A `PlannerPolicy` whose tunable fields are values {name: scalar} (traced ones included),
+    as a `jaxpto.policy.Policy`: the plans are those of cfg.replace(**values) up to round-off,
+    and one compiled program serves every value. `cfg` is the policy's own (the values are
+    not in it). Not hashable: build it inside the traced function (`PlannerPolicy.with_values`)."""
+
+    policy: PlannerPolicy
+    values: Mapping
+
+    @property
+    def cfg(self) -> PlannerConfig:
+        return self.policy.cfg
+
+    @property
+    def name(self) -> str:
+        return self.policy.name
+
+    def init(self, ego, svs=None) -> PlannerMemory:
+        return self.policy.init(ego, svs)
+
+    def step(self, memory: PlannerMemory, ego, svs, valid=None):
+        plan, memory = self.policy.plan(memory, ego, svs, valid, self.values)
         return plan.u0, memory, plan
 
 
@@ -241,7 +276,7 @@ class Planner:
     def step_fn(self, memory: PlannerMemory, x, svs, valid=None, values=None):
         """The planning step as a pure function (no validation), for jit/scan/vmap; it needs
         JAX's 64-bit mode (`jaxpto.precision`)."""
-        return plan_step(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid, values)
+        return self.policy().plan(memory, x, svs, valid, values)
 
     @in_float64
     def step(self, memory: PlannerMemory, x, svs, valid=None, values=None):
@@ -256,8 +291,8 @@ class Planner:
         x = as_array(x, (NX,), "x")
         svs = as_array(svs, (None, 4), "svs")
         self._check_memory(memory)
-        if valid is not None:
-            valid = as_mask(valid, svs.shape[0], "valid")
+        # every row real unless said otherwise: one program for calls with and without valid
+        valid = as_mask(np.ones(svs.shape[0], bool) if valid is None else valid, svs.shape[0], "valid")
         values = self.cfg.checked_values(values)
         return _plan_step_jit(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid,
                               values or None)

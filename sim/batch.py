@@ -34,7 +34,6 @@ from .behaviour import BehaviourParams
 from .closed_loop import as_policy, check_dt, check_traffic_params, simulate
 from .metrics import decision_arrays, trajectory_metrics
 from .scenario import Scenario
-from .surrogate import SoftPlannerPolicy
 
 AXIS = "scenarios"
 
@@ -132,7 +131,7 @@ def run_batch(scenarios: Scenario, driver, *, chunk_size: int | None = None,
     def device_share(scenarios, values):
         """The device's share of the chunk. One scenario is run unbatched: under a vmap, even
         of size 1, the planner's batch-level conds (`jaxpto.batching`) become selects."""
-        driving = SoftPlannerPolicy(policy, values, temperature=0.0) if values else policy
+        driving = policy.with_values(values) if values else policy
         one = lambda scenario: episode_summary(scenario, driving, traffic_params)
         if size // n_dev > 1:
             return jax.vmap(one)(scenarios)

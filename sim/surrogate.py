@@ -28,7 +28,7 @@ import jax.numpy as jnp
 
 from jaxpto.decision import choice_weights
 from jaxpto.geometry import LENGTH, WIDTH, half_extents
-from jaxpto.planner import PlannerPolicy, plan_step
+from jaxpto.planner import PlannerPolicy, ValuedPlannerPolicy
 from jaxpto.model import A, OMEGA_DOT, PX, V
 
 from .behaviour import BehaviourParams
@@ -96,40 +96,26 @@ def episode_loss(rollout: Rollout, v_goal: float, dt: float, weights: LossWeight
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class SoftPlannerPolicy:
+class SoftPlannerPolicy(ValuedPlannerPolicy):
     """The planner with traced parameters and a softmin decision, as a `jaxpto.policy.Policy`.
 
     policy: the `jaxpto.PlannerPolicy` (its config, candidates and solver options); values:
     {name: scalar} of `PlannerConfig.tunable` fields (traced ones included) replacing the
-    config's; temperature: the softmin's (`jaxpto.decision.choice_weights`), 0 for the
-    planner's own choice. The applied input is the weighted mean of the candidates' first
-    inputs (the fail-safe's where it drives); the memory (warm starts, the previous goal)
-    follows the hard choice, as the planner's. Not hashable: use it inside a traced function.
+    config's, as in `jaxpto.planner.ValuedPlannerPolicy`; temperature: the softmin's
+    (`jaxpto.decision.choice_weights`), 0 for the planner's own choice. The applied input is
+    the weighted mean of the candidates' first inputs (the fail-safe's where it drives); the
+    memory (warm starts, the previous goal) follows the hard choice, as the planner's. Not
+    hashable: use it inside a traced function.
     """
 
-    policy: PlannerPolicy
-    values: Mapping
     temperature: float = TEMPERATURE
 
-    @property
-    def cfg(self):
-        return self.policy.cfg
-
-    @property
-    def name(self) -> str:
-        return self.policy.name
-
-    def init(self, ego, svs=None):
-        return self.policy.init(ego, svs)
-
     def step(self, memory, ego, svs, valid=None):
-        p = self.policy
-        plan, memory = plan_step(memory, ego, svs, jnp.asarray(p.targets), p.cfg, p.options, valid, self.values)
+        u0, memory, plan = super().step(memory, ego, svs, valid)
         if self.temperature == 0:
-            return plan.u0, memory, plan
+            return u0, memory, plan
         weights = choice_weights(plan.score, plan.choice, self.temperature)
-        u0 = jnp.where(plan.fail_safe, plan.u0, weights @ plan.u[:, 0])
-        return u0, memory, plan
+        return jnp.where(plan.fail_safe, u0, weights @ plan.u[:, 0]), memory, plan
 
 
 def episode_terms(log_values: Mapping, scenarios: Scenario, policy: PlannerPolicy,

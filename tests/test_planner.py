@@ -144,10 +144,31 @@ def test_values_replace_the_config_in_one_compiled_step(pto3, first_step):
         paper.step(memory, X0, SVS, values={"safety_lambda": -1.0})
 
 
-def test_real_time_mode_does_one_iteration():
-    rti = jaxpto.Planner(jaxpto.PlannerConfig.reproduction(), "pto1", options=jaxpto.SolverOptions.real_time())
-    plan, _ = rti.step(rti.init(X0), X0, SVS)
-    assert int(plan.iterations[0]) == 1 and np.all(np.isfinite(plan.x))
+def test_real_time_mode_does_one_iteration_which_solves_a_linear_quadratic_problem():
+    """One Gauss-Newton iteration is exact where the OCP is linear-quadratic: in its lane
+    centre, heading straight and alone, the EV's plan is longitudinal (px' = v, v' = a, the
+    lateral states stay 0), and J = sum_{k<N} q_v (v_k - v_ref)^2 + r_a a_k^2. So the
+    real-time mode's single iteration, from the cold guess, is that least-squares problem's
+    solution, computed here in numpy (no bound active)."""
+    cfg = jaxpto.PlannerConfig.reproduction()
+    rti = jaxpto.Planner(cfg, "pto1", options=jaxpto.SolverOptions.real_time())
+    x0 = np.array([0.0, -6.0, 0.0, 14.0, 0.0])
+    plan, _ = rti.step(rti.init(x0), x0, np.zeros((0, 4)))
+    assert int(plan.iterations[0]) == 1
+
+    N, dt, v_ref = cfg.horizon, cfg.dt, cfg.v_goal
+    speeds = np.tril(np.ones((N, N)), -1) * dt           # v_k - v_0 for k < N, in a_0..a_{N-1}
+    lsq = np.vstack([np.sqrt(cfg.q_v) * speeds, np.sqrt(cfg.r_a) * np.eye(N)])
+    rhs = np.concatenate([np.sqrt(cfg.q_v) * (v_ref - x0[3]) * np.ones(N), np.zeros(N)])
+    a = np.linalg.lstsq(lsq, rhs, rcond=None)[0]
+    assert cfg.a_min < a.min() and a.max() < cfg.a_max
+    v = x0[3] + dt * np.concatenate([[0.0], np.cumsum(a)])
+    px = x0[0] + dt * np.concatenate([[0.0], np.cumsum(v[:-1] + 0.5 * dt * a)])
+    np.testing.assert_allclose(plan.u[0, :, 0], a, atol=1e-7)
+    np.testing.assert_allclose(plan.x[0, :, 3], v, atol=1e-8)
+    np.testing.assert_allclose(plan.x[0, :, 0], px, atol=1e-7)
+    np.testing.assert_allclose(plan.x[0, :, [1, 2, 4]], np.tile([-6.0, 0.0, 0.0], (N + 1, 1)).T, atol=1e-9)
+    np.testing.assert_allclose(plan.u[0, :, 1], 0.0, atol=1e-9)
 
 
 @pytest.mark.parametrize("case", ["sv_on_top", "no_svs", "many_svs", "outside_bounds", "standstill"])
