@@ -54,6 +54,12 @@ SWEEP = {   # label -> overrides of PlannerConfig.reproduction()
     "n_perceived 6, a 7.92, b 2.38, lambda 9.6e5 (tune's best)": dict(n_perceived=6, ell_a=CONTACT_ZONE["ell_a"],
                                                                        ell_b=2.38, safety_lambda=9.6e5),
     "n_perceived 9": dict(n_perceived=9),
+    # long, narrow ellipses with 6 SVs: the barrier (h < c) stops reaching a car centred in
+    # the next lane (4 m across) once 3 b < 4 m, so does the speed the 6 SVs cost come back?
+    "n_perceived 6, a 7.92, b 1.0": dict(n_perceived=6, ell_a=CONTACT_ZONE["ell_a"], ell_b=1.0),
+    "n_perceived 6, a 7.92, b 1.5": dict(n_perceived=6, ell_a=CONTACT_ZONE["ell_a"], ell_b=1.5),
+    "n_perceived 6, a 5.6, b 1.2": dict(n_perceived=6, ell_a=5.6, ell_b=1.2),
+    "n_perceived 6, a 12, b 1.2": dict(n_perceived=6, ell_a=12.0, ell_b=1.2),
 }
 
 
