@@ -78,7 +78,7 @@ def test_a_failed_candidate_reports_failed_with_a_finite_plan_and_restarts_cold(
     svs[0, 2] = np.nan
     # the validated step rejects NaN: call its compiled program directly
     plan, memory = planner_module._plan_step_jit(pto3.init(X0), X0, svs, jnp.asarray(pto3.targets), pto3.cfg,
-                                                 pto3.options, None)
+                                                 pto3.options, np.ones(len(svs), bool))
     assert [jaxpto.STATUS_NAMES[int(s)] for s in plan.status] == ["failed"] * pto3.n_candidates
     for name in ("x", "u", "u0"):
         assert np.all(np.isfinite(getattr(plan, name))), name
@@ -90,6 +90,8 @@ def test_a_failed_candidate_reports_failed_with_a_finite_plan_and_restarts_cold(
 
 
 def test_step_fn_in_scan_equals_python_loop_without_recompiling(pto3):
+    """The pure step in a jitted lax.scan and the validated step called from Python plan the
+    same, and the validated one compiles once, with valid given or not."""
     svs = jnp.asarray(SVS)
 
     def closed_loop_step(carry, _):
@@ -103,7 +105,8 @@ def test_step_fn_in_scan_equals_python_loop_without_recompiling(pto3):
     pto3.step(memory, x, SVS)                                   # compiled once
     size = planner_module._plan_step_jit._cache_size()
     for k in range(3):
-        plan, memory = pto3.step(memory, x, SVS)
+        valid = np.ones(len(SVS), bool) if k == 1 else None     # all rows real: the same program
+        plan, memory = pto3.step(memory, x, SVS, valid=valid)
         np.testing.assert_allclose(plan.u0, u_scan[k], rtol=1e-9, atol=1e-9)
         x = rk4_step(x, plan.u0, 0.1)
     assert planner_module._plan_step_jit._cache_size() == size  # same shapes: no recompilation
