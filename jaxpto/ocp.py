@@ -123,8 +123,7 @@ def solve_ocp(x0, svs, y_goal, cfg: PlannerConfig | None = None, v_ref=None, ini
     y_goal = as_scalar(y_goal, "y_goal")
     v_ref = changed.v_goal if v_ref is None else as_scalar(v_ref, "v_ref")
     candidate_sets.resolve([(y_goal, v_ref)], changed)   # the goal on the road, v_ref within bounds
-    # every row real unless said otherwise: one program for calls with and without valid
-    valid = as_mask(np.ones(svs.shape[0], bool) if valid is None else valid, svs.shape[0], "valid")
+    valid = as_mask(valid, svs.shape[0], "valid")          # None: every row real
     xs = us = None
     if init is not None:
         if len(init) != 2:

@@ -276,7 +276,7 @@ class Planner:
     def step_fn(self, memory: PlannerMemory, x, svs, valid=None, values=None):
         """The planning step as a pure function (no validation), for jit/scan/vmap; it needs
         JAX's 64-bit mode (`jaxpto.precision`)."""
-        return self.policy().plan(memory, x, svs, valid, values)
+        return plan_step(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid, values)
 
     @in_float64
     def step(self, memory: PlannerMemory, x, svs, valid=None, values=None):
@@ -291,8 +291,7 @@ class Planner:
         x = as_array(x, (NX,), "x")
         svs = as_array(svs, (None, 4), "svs")
         self._check_memory(memory)
-        # every row real unless said otherwise: one program for calls with and without valid
-        valid = as_mask(np.ones(svs.shape[0], bool) if valid is None else valid, svs.shape[0], "valid")
+        valid = as_mask(valid, svs.shape[0], "valid")          # None: every row real
         values = self.cfg.checked_values(values)
         return _plan_step_jit(memory, x, svs, jnp.asarray(self.targets), self.cfg, self.options, valid,
                               values or None)

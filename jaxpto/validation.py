@@ -22,8 +22,9 @@ def as_array(value, shape: tuple, name: str) -> np.ndarray:
 
 
 def as_mask(value, n: int, name: str) -> np.ndarray:
-    """value as an (n,) bool array; ValueError naming it if its shape is not (n,)."""
-    mask = np.asarray(value, bool)
+    """value as an (n,) bool array, all true for None (every row real: calls with and without
+    a mask then share one compiled program); ValueError naming it if its shape is not (n,)."""
+    mask = np.ones(n, bool) if value is None else np.asarray(value, bool)
     if mask.shape != (n,):
         raise ValueError(f"{name} must have shape ({n},), got {mask.shape}")
     return mask

@@ -150,9 +150,9 @@ def test_values_replace_the_config_in_one_compiled_step(pto3, first_step):
 def test_real_time_mode_does_one_iteration_which_solves_a_linear_quadratic_problem():
     """One Gauss-Newton iteration is exact where the OCP is linear-quadratic: in its lane
     centre, heading straight and alone, the EV's plan is longitudinal (px' = v, v' = a; py
-    stays at the centre, heading and yaw rate at 0), and J = sum_{k<N} q_v (v_k - v_ref)^2 + r_a a_k^2. So the
-    real-time mode's single iteration, from the cold guess, is that least-squares problem's
-    solution, computed here in numpy (no bound active)."""
+    stays at the centre, heading and yaw rate at 0), and J = sum_{k<N} q_v (v_k - v_ref)^2
+    + r_a a_k^2. So the real-time mode's single iteration, from the cold guess, is that
+    least-squares problem's solution, computed here in numpy (no bound active)."""
     cfg = jaxpto.PlannerConfig.reproduction()
     rti = jaxpto.Planner(cfg, "pto1", options=jaxpto.SolverOptions.real_time())
     x0 = np.array([0.0, -6.0, 0.0, 14.0, 0.0])
@@ -170,7 +170,8 @@ def test_real_time_mode_does_one_iteration_which_solves_a_linear_quadratic_probl
     np.testing.assert_allclose(plan.u[0, :, 0], a, atol=1e-7)
     np.testing.assert_allclose(plan.x[0, :, 3], v, atol=1e-8)
     np.testing.assert_allclose(plan.x[0, :, 0], px, atol=1e-7)
-    np.testing.assert_allclose(np.asarray(plan.x[0])[:, [1, 2, 4]], np.tile([-6.0, 0.0, 0.0], (N + 1, 1)), atol=1e-9)
+    lateral = np.asarray(plan.x[0])[:, [1, 2, 4]]           # py, theta, omega
+    np.testing.assert_allclose(lateral, np.tile([-6.0, 0.0, 0.0], (N + 1, 1)), atol=1e-9)
     np.testing.assert_allclose(plan.u[0, :, 1], 0.0, atol=1e-9)
 
 
