@@ -6,11 +6,14 @@ A contact with SV j begins at step k when the footprints overlap at x_k but not 
 Who caused it follows from how the two were placed one step before, at k - 1:
 
 - **Longitudinal** (they already overlapped across the road at k - 1, i.e. shared a lane):
-  the rear vehicle is responsible (a rear-end), unless the front one entered the rear one's
-  lane less than `cut_in_window` seconds before and closer than the rear one could brake
-  for: the bumper gap at that moment was below the rear one's RSS distance
-  v_r rho + (v_r^2 - v_f^2) / (2 b) (reaction time rho, both braking at b). Then the one that
-  cut in is responsible.
+  the rear vehicle is responsible (a rear-end), unless the front one
+  - backed into it: its backward motion over the step closed the gap more than the rear
+    one's forward motion did (a car that rolls back in a queue, as highway-env's IDM lets
+    them; the project's own vehicles never drive backwards), or
+  - entered the rear one's lane less than `cut_in_window` seconds before and closer than
+    the rear one could brake for: the bumper gap at that moment was below the rear one's
+    RSS distance v_r rho + (v_r^2 - v_f^2) / (2 b) (reaction time rho, both braking at b).
+  Then the front one is responsible.
 - **Lateral** (they overlapped along the road but not across it at k - 1): the one that moved
   into the other is responsible: of the two changes that closed the lateral gap over the
   step (the EV's py and heading, the SV's oy), the larger one.
@@ -112,8 +115,11 @@ def ev_responsible(ego, svs, dt: float, p: ResponsibilityParams = Responsibility
     rear_v, front_v = jnp.where(ev_ahead_at, v_sv, v_ev), jnp.where(ev_ahead_at, v_ev, v_sv)
     too_close = gap_at < rss_distance(rear_v, front_v, p)
     recent = (last > 0) & ((steps - last) * dt <= p.cut_in_window)
-    # longitudinal: the rear one, unless the front one cut in recently and too close
+    # longitudinal: the rear one, unless the front one backed into it, or cut in recently
+    # and too close
     ev_behind = ego[1:, None, 0] < svs[1:, :, 0]
+    forward_ev, forward_sv = ego[1:, None, 0] - ego[:-1, None, 0], svs[1:, :, 0] - svs[:-1, :, 0]
+    front_backed = jnp.where(ev_behind, -forward_sv > forward_ev, -forward_ev > forward_sv)
     front_cut_in = recent & too_close & jnp.where(ev_behind, ~entry_by_ev, entry_by_ev) & (ev_ahead_at != ev_behind)
-    longitudinal_ev = ev_behind ^ front_cut_in
+    longitudinal_ev = ev_behind ^ (front_backed | front_cut_in)
     return jnp.where(across[:-1], longitudinal_ev, ev_entered)

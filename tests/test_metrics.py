@@ -134,15 +134,18 @@ def test_collision_counts_steps_after_the_first_state():
 
 def test_contacts_and_fault():
     # EV parked at (0, -6). SV 0 comes from behind and touches it at k = 2..3 (its fault);
-    # SV 1 sits ahead and touches at k = 2 and again at k = 5 (two contacts, the EV's fault)
+    # SV 1, 20 m ahead, backs into it at k = 2 (its fault: it moved), and the EV jumps
+    # forward into SV 1 at k = 5 (the EV's)
     K = 6
     log = make_log(K=K, speed=0.0)
     svs = np.tile([[-20.0, -6.0, 0.0, 0.0], [20.0, -6.0, 0.0, 0.0]], (K + 1, 1, 1))
     svs[2:4, 0, 0] = -5.0
-    svs[[2, 5], 1, 0] = 5.5
-    m = metrics(log._replace(svs=svs))
+    svs[2, 1, 0] = 5.5
+    ego = log.ego.copy()
+    ego[5, 0] = 14.5
+    m = metrics(log._replace(ego=ego, svs=svs))
     assert m["collisions"] == 3                     # steps 2, 3, 5
-    assert m["contacts"] == 3 and m["ev_at_fault"] == 2
+    assert m["contacts"] == 3 and m["ev_at_fault"] == 1
 
 
 def test_no_safe_candidate_rate():

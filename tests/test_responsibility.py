@@ -63,10 +63,40 @@ def test_a_close_cut_in_is_the_cutters():
     assert who(ego, sv) == "sv"
 
 
+def contact_step(ego, sv):
+    """The step at which the one contact of `who`'s encounter begins."""
+    return int(np.flatnonzero(np.asarray(run(ego, as_sv(sv)[:, None, :]).begins)[:, 0])[0]) + 1
+
+
 def test_a_cut_in_with_room_to_brake_leaves_the_rear_end_to_the_follower():
-    """The same cut-in 30 m ahead (beyond the EV's RSS distance): the EV had room and is the
-    one that later rear-ends it."""
-    assert who(straight(0.0, -6.0, 15.0, K=120), straight(35.0, -2.0, 10.0, lane_change=(2, -4.0, 8), K=120)) == "ev"
+    """The same cut-in with a 12.4 m gap at the entry (step 7), just beyond the EV's RSS
+    distance of 11.9 m: the EV had room, and it rear-ends the SV 2.5 s later, within the
+    cut-in window, so only the gap decides."""
+    ego, sv = straight(0.0, -6.0, 15.0), straight(21.5, -2.0, 10.0, lane_change=(2, -4.0, 8))
+    gap_at_entry = 21.5 + 10.0 * DT * 7 - 15.0 * DT * 7 - 5.6
+    assert float(rss_distance(15.0, 10.0, ResponsibilityParams())) < gap_at_entry
+    assert (contact_step(ego, sv) - 7) * DT <= ResponsibilityParams().cut_in_window
+    assert who(ego, sv) == "ev"
+
+
+def test_a_close_cut_in_long_before_the_contact_is_the_followers():
+    """An SV cuts in 2.0 m ahead at 11 m/s, below the RSS distance of the EV at 11.5 m/s
+    (1.15 + (11.5^2 - 11^2) / 12 = 2.09 m), but closing at 0.5 m/s the EV takes 4 s to touch
+    it: beyond the 3 s window, the rear-end is the EV's."""
+    ego, sv = straight(0.0, -6.0, 11.5, K=70), straight(7.95, -2.0, 11.0, lane_change=(2, -4.0, 8), K=70)
+    gap_at_entry = 7.95 + 11.0 * DT * 7 - 11.5 * DT * 7 - 5.6
+    assert gap_at_entry < float(rss_distance(11.5, 11.0, ResponsibilityParams()))
+    assert (contact_step(ego, sv) - 7) * DT > ResponsibilityParams().cut_in_window
+    assert who(ego, sv) == "ev"
+
+
+def test_a_car_that_backs_into_another_is_responsible():
+    """In one lane, the car that moved decides: an SV rolling back at 1 m/s into the stopped
+    EV behind it is at fault, as is the EV rolling back into a stopped SV; an EV at 10 m/s
+    that runs into an SV creeping back at 0.5 m/s closed the gap more, and is."""
+    assert who(straight(0.0, -6.0, 0.0), straight(7.0, -6.0, -1.0)) == "sv"
+    assert who(straight(0.0, -6.0, -1.0), straight(-7.0, -6.0, 0.0)) == "ev"
+    assert who(straight(0.0, -6.0, 10.0), straight(20.0, -6.0, -0.5)) == "ev"
 
 
 def test_cutting_in_close_in_front_of_a_faster_car_is_the_evs():
