@@ -9,7 +9,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from .geometry import WIDTH
-from .road import LANE_WIDTH, lane_index
+from .road import lane_edges, lane_index
 
 
 def perceive(x, svs, n_perceived: int, valid=None):
@@ -37,8 +37,9 @@ def perceive(x, svs, n_perceived: int, valid=None):
 def perceive_lanes(x, svs, lanes, valid=None):
     """Each lane's leader and follower: per lane centre of `lanes` (sorted right to left), the
     nearest real SV ahead of the EV (ox > px) and the nearest behind it (ox <= px) among the
-    SVs that overlap the lane (|oy - y_lane| < (LANE_WIDTH + WIDTH) / 2; one that straddles two
-    lanes counts in both).
+    SVs whose footprint (WIDTH across) overlaps the lane between its edges (`road.lane_edges`:
+    halfway to the next centre; |oy - y_lane| < 3 m on the paper's 4 m lanes); one that
+    straddles two lanes counts in both.
 
     x: (5,) EV state; svs: (n, 4); valid: optional (n,) bool. Returns (perceived (2L, 4),
     mask (2L,) bool, index (2L,) int (-1: none), side (2L,) float) with the slots lane by lane,
@@ -48,7 +49,9 @@ def perceive_lanes(x, svs, lanes, valid=None):
     n = svs.shape[0]
     lanes = jnp.sort(jnp.asarray(lanes, svs.dtype))
     valid = jnp.ones((n,), bool) if valid is None else valid
-    in_lane = (jnp.abs(svs[None, :, 1] - lanes[:, None]) < 0.5 * (LANE_WIDTH + WIDTH)) & valid[None, :]   # (L, n)
+    right, left = lane_edges(lanes)
+    oy = svs[None, :, 1]
+    in_lane = (oy + 0.5 * WIDTH > right[:, None]) & (oy - 0.5 * WIDTH < left[:, None]) & valid[None, :]   # (L, n)
     offset = svs[None, :, 0] - x[0]
     ahead = jnp.where(in_lane & (offset > 0), offset, jnp.inf)
     behind = jnp.where(in_lane & (offset <= 0), -offset, jnp.inf)

@@ -46,3 +46,28 @@ def test_valid_must_match_the_svs():
         planner.step(planner.init(X), X, padded, valid=np.array([True, True, False]))
     with pytest.raises(ValueError, match=r"valid must have shape \(4,\)"):
         jaxpto.solve_ocp(X, padded, -6.0, valid=np.array([True]))
+
+
+@pytest.mark.parametrize("lanes, oy, in_lanes", [
+    # 3 m lanes: a car 0.1 m right of the middle lane's centre; its footprint (-4.1 to -2.1)
+    # stays inside that lane (-4.5 to -1.5)
+    ((-6.0, -3.0, 0.0), -3.1, [False, True, False]),
+    # 5 m lanes: a car 3.2 m right of the middle lane's centre straddles the lane line 2.5 m
+    # out (its footprint spans 2.2-4.2 m out): in both lanes
+    ((-10.0, -5.0, 0.0), -8.2, [True, True, False]),
+    # uneven lanes (3.5 and 4.5 m apart): the line between the lower two lies at -8.25, so a
+    # footprint reaches it from a centre below -7.25
+    ((-10.0, -6.5, -2.0), -7.2, [False, True, False]),
+    ((-10.0, -6.5, -2.0), -7.3, [True, True, False]),
+    ((-6.0,), -3.5, [True]),                       # a single lane: 4 m wide
+])
+def test_lane_perception_follows_the_configured_lanes(lanes, oy, in_lanes):
+    """An SV counts in a lane when its 2 m wide footprint overlaps the lane, whose lines lie
+    halfway between the configured centres (hand-computed cases for lanes other than the
+    paper's 4 m): the SV ahead of the EV is that lane's leader, and no other lane's."""
+    from jaxpto.perception import perceive_lanes
+
+    x = np.array([0.0, lanes[0], 0.0, 10.0, 0.0])
+    _, mask, index, _ = perceive_lanes(jnp.asarray(x), jnp.asarray([[20.0, oy, 10.0, 0.0]]), lanes)
+    leader = np.asarray(mask)[0::2] & (np.asarray(index)[0::2] == 0)
+    np.testing.assert_array_equal(leader, in_lanes)
