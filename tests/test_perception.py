@@ -7,6 +7,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import jaxpto
+from jaxpto.perception import perceive_lanes
 from property_examples import examples
 
 X = np.array([12.0, -6.0, 0.05, 14.0, 0.0])
@@ -65,8 +66,6 @@ def test_lane_perception_follows_the_configured_lanes(lanes, oy, in_lanes):
     """An SV counts in a lane when its 2 m wide footprint overlaps the lane, whose lines lie
     halfway between the configured centres (hand-computed cases for lanes other than the
     paper's 4 m): the SV ahead of the EV is that lane's leader, and no other lane's."""
-    from jaxpto.perception import perceive_lanes
-
     x = np.array([0.0, lanes[0], 0.0, 10.0, 0.0])
     _, mask, index, _ = perceive_lanes(jnp.asarray(x), jnp.asarray([[20.0, oy, 10.0, 0.0]]), lanes)
     leader = np.asarray(mask)[0::2] & (np.asarray(index)[0::2] == 0)
