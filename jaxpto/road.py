@@ -23,7 +23,7 @@ def lane_edges(lanes=LANES):
     """The right and left edges (m), each (L,), of the lanes with these centres, sorted from
     right to left: a lane ends halfway to the next centre, and an outer lane as far beyond its
     centre as it reaches inwards (LANE_WIDTH / 2 for a single lane). Traceable."""
-    centres = jnp.sort(jnp.asarray(lanes, float))
+    centres = jnp.sort(jnp.asarray(lanes))
     if centres.size == 1:
         return centres - 0.5 * LANE_WIDTH, centres + 0.5 * LANE_WIDTH
     half = 0.5 * jnp.diff(centres)                                        # (L - 1,)
